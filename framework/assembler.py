@@ -1,0 +1,168 @@
+"""FEM-style assembly of the backward-Euler residual and Jacobian (paper, Eqs. 8-9).
+
+The COO pattern is built once per scene from every term's stencils: inertia on
+the diagonal, then each block's dense (width x width) local Jacobians, row by
+row. Each Newton iteration only fills values in the same order. Fixed DOFs get
+the index -1, which PETSc's COO assembly ignores; rows are scaled by the
+scene's reference force (positions) or moment (twists) so tolerances are
+dimensionless.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .errors import PluginError, RunFailure
+from .force_term import ForceTerm, StepContext
+
+
+class Block:
+    """One stencil block of one term, with its place in the COO value array."""
+
+    def __init__(self, term: ForceTerm, index: int, stencils: np.ndarray, offset: int):
+        self.term, self.index, self.stencils = term, index, stencils
+        self.width = stencils.shape[1]
+        self.flat = stencils.ravel()
+        self.offset = offset
+        self.size = stencils.shape[0] * self.width * self.width if term.has_jacobian else 0
+
+
+class Assembler:
+    """Residual and Jacobian of the free DOFs from a list of force terms."""
+
+    def __init__(self, scene, terms: list[ForceTerm]):
+        self.scene, self.terms = scene, list(terms)
+        ndof = scene.ndof
+        self.free = np.flatnonzero(~scene.fixed)
+        self.free_index = np.full(ndof, -1, dtype=np.int64)
+        self.free_index[self.free] = np.arange(self.free.size)
+        self.row_scale = np.where(scene.position_dof, scene.reference_force,
+                                  scene.reference_force * scene.reference_length / scene.nodes_per_thread)
+
+        rows, cols = [self.free], [self.free]
+        self.blocks: list[Block] = []
+        offset = self.free.size
+        for term in self.terms:
+            for index, stencils in enumerate(term.stencils()):
+                stencils = np.ascontiguousarray(stencils, dtype=np.int64)
+                if stencils.ndim != 2 or (stencils.size and (stencils.min() < 0 or stencils.max() >= ndof)):
+                    raise PluginError(
+                        f"force term '{term.name}': stencil block {index} must be a 2-D integer array of "
+                        f"DOF indices in [0, {ndof}); got shape {stencils.shape}. Fix: build stencils "
+                        f"with scene.node_dofs() / scene.twist_dofs()")
+                block = Block(term, index, stencils, offset)
+                self.blocks.append(block)
+                if block.size:
+                    w = block.width
+                    rows.append(np.repeat(stencils, w, axis=1).ravel())
+                    cols.append(np.tile(stencils, (1, w)).ravel())
+                    offset += block.size
+        rows_global = np.concatenate(rows)
+        self.coo_rows = self.free_index[rows_global].astype(np.int32)
+        self.coo_cols = self.free_index[np.concatenate(cols)].astype(np.int32)
+        self.value_scale = 1.0 / self.row_scale[rows_global]
+        self.n_values = offset
+        self.term_blocks = {id(t): [b for b in self.blocks if b.term is t] for t in self.terms}
+        self.inertia_mass = scene.mass[self.free]
+
+    @property
+    def n_free(self) -> int:
+        return self.free.size
+
+    def full_state(self, displacement: np.ndarray, q_old: np.ndarray) -> np.ndarray:
+        """The whole DOF vector from the free unknowns, the step's displacement q - q_old.
+
+        Solving for the displacement keeps M/dt^2 (q - q_old - dt v_old) free of
+        the cancellation of large positions when dt is small.
+        """
+        q = q_old.copy()
+        q[self.free] += displacement
+        return q
+
+    def _check(self, block: Block, result, jacobian: bool):
+        force, jac = result
+        n, w = block.stencils.shape
+        if np.shape(force) != (n, w):
+            raise PluginError(f"force term '{block.term.name}': block {block.index} returned forces of "
+                              f"shape {np.shape(force)}, expected {(n, w)}. Fix: one row per stencil")
+        if jacobian and block.size and np.shape(jac) != (n, w, w):
+            raise PluginError(f"force term '{block.term.name}': block {block.index} returned a Jacobian of "
+                              f"shape {np.shape(jac)}, expected {(n, w, w)}. Fix: one (width x width) "
+                              f"matrix per stencil, or has_jacobian = False")
+        return force, jac
+
+    def evaluate_terms(self, q: np.ndarray, step: StepContext, jacobian: bool):
+        """Yield (block, local forces, local Jacobian) for every block."""
+        for term in self.terms:
+            results = term.evaluate(q, step, jacobian=jacobian and term.has_jacobian)
+            blocks = self.term_blocks[id(term)]
+            if len(results) != len(blocks):
+                raise PluginError(f"force term '{term.name}': evaluate returned {len(results)} blocks for "
+                                  f"{len(blocks)} stencil blocks. Fix: one (F, dFdq) pair per block")
+            for block, result in zip(blocks, results):
+                force, jac = self._check(block, result, jacobian)
+                yield block, force, jac
+
+    def force(self, q: np.ndarray, step: StepContext) -> np.ndarray:
+        """Sum of all term forces as a full DOF vector."""
+        total = np.zeros(self.scene.ndof)
+        for block, force, _ in self.evaluate_terms(q, step, jacobian=False):
+            total += np.bincount(block.flat, weights=np.ravel(force), minlength=self.scene.ndof)
+        return total
+
+    def term_forces(self, q: np.ndarray, step: StepContext) -> dict[str, np.ndarray]:
+        """Each term's force as a full DOF vector (for output and diagnostics)."""
+        out = {term.name: np.zeros(self.scene.ndof) for term in self.terms}
+        for block, force, _ in self.evaluate_terms(q, step, jacobian=False):
+            out[block.term.name] += np.bincount(block.flat, weights=np.ravel(force),
+                                                minlength=self.scene.ndof)
+        return out
+
+    def inertia(self, q: np.ndarray, step: StepContext) -> np.ndarray:
+        return self.scene.mass / step.dt ** 2 * (q - step.q_old - step.dt * step.v_old)
+
+    def residual(self, q: np.ndarray, step: StepContext) -> np.ndarray:
+        """Scaled residual of the free DOFs, R / row_scale (dimensionless)."""
+        r = self.inertia(q, step) - self.force(q, step)
+        scaled = r[self.free] / self.row_scale[self.free]
+        if not np.all(np.isfinite(scaled)):
+            self.raise_non_finite(q, step)
+        return scaled
+
+    def residual_and_jacobian(self, q: np.ndarray, step: StepContext):
+        """Scaled residual and the matching COO values of the scaled Jacobian."""
+        total = np.zeros(self.scene.ndof)
+        values = np.empty(self.n_values)
+        values[: self.n_free] = self.inertia_mass / step.dt ** 2
+        for block, force, jac in self.evaluate_terms(q, step, jacobian=True):
+            total += np.bincount(block.flat, weights=np.ravel(force), minlength=self.scene.ndof)
+            if block.size:
+                values[block.offset: block.offset + block.size] = -np.ravel(jac)
+        r = self.inertia(q, step) - total
+        scaled = r[self.free] / self.row_scale[self.free]
+        values *= self.value_scale
+        if not (np.all(np.isfinite(scaled)) and np.all(np.isfinite(values))):
+            self.raise_non_finite(q, step)
+        return scaled, values
+
+    def raise_non_finite(self, q: np.ndarray, step: StepContext):
+        """Name the term that produced NaN or Inf, and where."""
+        if not np.all(np.isfinite(q)):
+            bad = np.flatnonzero(~np.isfinite(q))[0]
+            raise RunFailure(f"non-finite state at t={step.t_new:.6g} s (DOF {bad}); the step diverged")
+        for block, force, jac in self.evaluate_terms(q, step, jacobian=True):
+            for what, array in (("force", force), ("Jacobian", jac)):
+                if array is not None and not np.all(np.isfinite(array)):
+                    row = np.flatnonzero(~np.all(np.isfinite(array.reshape(len(array), -1)), axis=1))[0]
+                    raise RunFailure(
+                        f"force term '{block.term.name}' returned a non-finite {what} at t={step.t_new:.6g} s "
+                        f"(stencil {row}: DOFs {block.stencils[row].tolist()}). Fix: check the term near "
+                        f"coincident nodes or reduce dt_max")
+        raise RunFailure(f"non-finite residual at t={step.t_new:.6g} s")
+
+    def jacobian_matrix(self, values: np.ndarray) -> sp.csr_matrix:
+        """The scaled Jacobian as a scipy CSR matrix (duplicates summed), for tests and checks."""
+        keep = (self.coo_rows >= 0) & (self.coo_cols >= 0)
+        return sp.coo_matrix((values[keep], (self.coo_rows[keep], self.coo_cols[keep])),
+                             shape=(self.n_free, self.n_free)).tocsr()

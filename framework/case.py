@@ -1,0 +1,339 @@
+"""Case files: TOML loading, the schema with units and defaults, validation, case id.
+
+A case is a TOML file of sections. ``[spider]``, ``[threads]``, ``[gravity]``,
+``[time]``, ``[solver]`` and ``[output]`` always exist (missing keys take the
+paper's values). ``[charge]``, ``[air]`` and ``[field]`` switch physics on by
+being present: a case without ``[air]`` has no drag. Units are SI throughout.
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .errors import CaseError
+
+
+@dataclass(frozen=True)
+class Key:
+    """One case key: its type, default, unit and a check of its value."""
+
+    kind: str  # "float", "int", "str", "bool", "vector", "ints", "strs"
+    default: Any
+    unit: str
+    doc: str
+    check: Callable[[Any], str | None] | None = None
+    choices: tuple[str, ...] = ()
+
+
+def positive(value):
+    return None if value > 0 else "must be > 0"
+
+
+def non_negative(value):
+    return None if value >= 0 else "must be >= 0"
+
+
+def at_least(limit):
+    def check(value):
+        return None if value >= limit else f"must be >= {limit}"
+    return check
+
+
+def in_range(low, high):
+    def check(value):
+        return None if low <= value <= high else f"must lie in [{low}, {high}]"
+    return check
+
+
+def unit_vector(value):
+    norm = math.sqrt(sum(v * v for v in value))
+    return None if norm > 0 else "must be a non-zero vector"
+
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "spider": {
+        "mass": Key("float", 1.0e-6, "kg", "spider body mass m_s", positive),
+        "radius": Key("float", 1.0e-3, "m", "radius r_s of the spherical body (Stokes drag)", positive),
+        "charge": Key("float", 3.0e-12, "C", "signed body charge Q_s (lift; Coulomb only if switched in)"),
+        "position": Key("vector", [0.0, 0.0, 0.0], "m", "initial position of the spider node"),
+    },
+    "threads": {
+        "count": Key("int", 2, "-", "number of threads n_t", at_least(1)),
+        "length": Key("float", 0.5, "m", "length l_t of each thread", positive),
+        "nodes": Key("int", 100, "-", "nodes per thread N_t (= edges per thread)", at_least(2)),
+        "radius": Key("float", 300e-9, "m", "cross-section radius r_t", positive),
+        "density": Key("float", 1200.0, "kg/m^3", "silk density rho_t", positive),
+        "youngs_modulus": Key("float", 20e9, "Pa", "Young's modulus Y", positive),
+        "poisson_ratio": Key("float", 0.5, "-", "Poisson ratio, gives G = Y/(2(1+nu))", in_range(-0.99, 0.5)),
+        "shear_modulus": Key("float", 0.0, "Pa", "shear modulus G; 0 means from Y and the Poisson ratio", non_negative),
+        "spacing": Key("float", 100e-6, "m", "initial distance between neighbouring threads", positive),
+        "direction": Key("vector", [0.0, 0.0, 1.0], "-", "initial direction of the straight threads", unit_vector),
+    },
+    "charge": {
+        "total": Key("float", 2.5e-9, "C", "signed charge Q_t of all threads together, split equally"),
+        "distribution": Key("str", "tip", "-", "where a thread's charge sits", None,
+                            ("tip", "uniform", "voronoi")),
+        "spider_in_coulomb": Key("bool", False, "-", "let the spider charge Q_s take part in Coulomb repulsion"),
+    },
+    "air": {
+        "viscosity": Key("float", 18.37e-6, "Pa s", "dynamic viscosity mu of air", positive),
+        "velocity": Key("vector", [0.0, 0.0, 0.0], "m/s", "uniform background air velocity (wind, updraft)"),
+    },
+    "field": {
+        "model": Key("str", "morley", "-", "registered field model (see `gossamer plugins`)"),
+    },
+    "gravity": {
+        "g": Key("float", 9.81, "m/s^2", "gravitational acceleration, pointing along -z", non_negative),
+    },
+    "time": {
+        "t_end": Key("float", 1.0, "s", "simulated time", positive),
+        "dt_initial": Key("float", 1.0e-4, "s", "first time step", positive),
+        "dt_max": Key("float", 0.1, "s", "largest time step (the paper's cap)", positive),
+        "dt_min": Key("float", 1.0e-12, "s", "smallest time step before the run gives up", positive),
+        "controller": Key("str", "paper", "-", "step-size rule", None, ("paper", "newton")),
+        "grow_after": Key("int", 10, "-", "paper rule: good steps before dt grows", at_least(1)),
+        "factor": Key("float", 10.0, "-", "paper rule: factor dt shrinks and grows by", at_least(1.0001)),
+        "target_iterations": Key("int", 4, "-", "newton rule: Newton iterations aimed for per step", at_least(1)),
+    },
+    "solver": {
+        "ftol": Key("float", 1.0e-8, "-", "residual tolerance relative to the reference force (spider weight)", positive),
+        "reference_force": Key("float", 0.0, "N", "force scale of the residual; 0: weight of the free mass", non_negative),
+        "stol": Key("float", 1.0e-12, "-", "update tolerance relative to the thread length", positive),
+        "max_iterations": Key("int", 25, "-", "Newton iterations before a step is rejected", at_least(1)),
+        "line_search": Key("str", "basic", "-", "PETSc line search type (basic: full Newton steps, as the paper)", None, ("bt", "basic", "l2", "cp")),
+        "predictor": Key("str", "velocity", "-", "initial Newton guess: old state plus dt*velocity, or the old state",
+                         None, ("velocity", "previous")),
+    },
+    "output": {
+        "every": Key("float", 0.01, "s", "simulated time between VTK frames", positive),
+        "vtk": Key("bool", True, "-", "write the VTK time series"),
+        "progress": Key("float", 2.0, "s", "wall time between progress lines (0: none)", non_negative),
+    },
+    "constraints": {
+        "fixed_nodes": Key("ints", [], "-", "node indices held at their initial position (0 is the spider)"),
+        "fixed_twist": Key("ints", [], "-", "edge indices whose twist angle is held at zero"),
+    },
+    "plugins": {
+        "extra": Key("strs", [], "-", "force terms to add by name besides those the scene selects"),
+        "disable": Key("strs", [], "-", "force terms to leave out by name"),
+    },
+}
+
+ALWAYS_PRESENT = ("spider", "threads", "gravity", "time", "solver", "output", "constraints", "plugins")
+OPTIONAL_PHYSICS = ("charge", "air", "field")
+# Tables whose keys are checked later, against the plugin that owns them.
+OPEN_TABLES = {("field",), ("plugins",), ("solver", "petsc")}
+
+
+@dataclass
+class Case:
+    """A validated case: resolved sections (defaults filled in) and where it came from."""
+
+    data: dict[str, Any]
+    source: str = "<case>"
+    base_dir: Path = field(default_factory=Path.cwd)
+
+    def __getitem__(self, section: str) -> dict[str, Any]:
+        return self.data[section]
+
+    def has(self, section: str) -> bool:
+        return section in self.data
+
+    @property
+    def case_id(self) -> str:
+        return case_id(self.data)
+
+    def to_toml(self) -> str:
+        return dumps_toml(self.data)
+
+
+def case_id(data: dict[str, Any]) -> str:
+    """Stable 12-hex id from the resolved parameters (order-independent)."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def suggest(name: str, options) -> str:
+    close = difflib.get_close_matches(name, list(options), n=1, cutoff=0.6)
+    return f"did you mean '{close[0]}'?" if close else "valid keys: " + ", ".join(sorted(options))
+
+
+def parse_value(text: str) -> Any:
+    """A command-line value in TOML syntax; a bare word is a string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_override(data: dict, assignment: str, source: str = "--set") -> None:
+    """Apply one ``section.key=value`` assignment (dotted keys nest tables)."""
+    if "=" not in assignment:
+        raise CaseError(source, assignment, "an override needs the form section.key=value",
+                        "write for example --set threads.count=4")
+    path, text = assignment.split("=", 1)
+    parts = [p.strip() for p in path.strip().split(".")]
+    if len(parts) < 2 or not all(parts):
+        raise CaseError(source, path, "an override names a section and a key",
+                        "write for example --set charge.total=1e-9")
+    table = data
+    for part in parts[:-1]:
+        table = table.setdefault(part, {})
+        if not isinstance(table, dict):
+            raise CaseError(source, path, f"'{part}' is a value, not a section", "check the dotted key")
+    table[parts[-1]] = parse_value(text.strip())
+
+
+def coerce(source: str, where: str, spec: Key, value: Any) -> Any:
+    """Check the type of one value and convert ints to floats where floats are asked."""
+    def refuse(what):
+        raise CaseError(source, where, f"expected {what}, got {value!r}",
+                        f"set it to {what} in {spec.unit}" if spec.unit != "-" else f"set it to {what}")
+
+    if spec.kind == "float":
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            refuse("a number")
+        value = float(value)
+        if not math.isfinite(value):
+            refuse("a finite number")
+    elif spec.kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            refuse("an integer")
+    elif spec.kind == "bool":
+        if not isinstance(value, bool):
+            refuse("true or false")
+    elif spec.kind == "str":
+        if not isinstance(value, str):
+            refuse("a string")
+        if spec.choices and value not in spec.choices:
+            raise CaseError(source, where, f"'{value}' is not one of {', '.join(spec.choices)}",
+                            suggest(value, spec.choices).replace("valid keys", "choose one of"))
+    elif spec.kind == "vector":
+        if (not isinstance(value, list) or len(value) != 3
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+            refuse("a list of three numbers")
+        value = [float(v) for v in value]
+    elif spec.kind == "ints":
+        if not isinstance(value, list) or not all(isinstance(v, int) and not isinstance(v, bool) for v in value):
+            refuse("a list of integers")
+    elif spec.kind == "strs":
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            refuse("a list of strings")
+    problem = spec.check(value) if spec.check else None
+    if problem:
+        raise CaseError(source, where, f"{value!r} {problem}", f"give a value that {problem[5:]}")
+    return value
+
+
+def validate(raw: dict[str, Any], source: str = "<case>") -> dict[str, Any]:
+    """Check every section and key of a raw case; return it with defaults filled in."""
+    for section in raw:
+        if section not in SCHEMA:
+            raise CaseError(source, section, f"unknown section [{section}]", suggest(section, SCHEMA))
+        if not isinstance(raw[section], dict):
+            raise CaseError(source, section, f"[{section}] must be a table", f"write it as a [{section}] section")
+    data: dict[str, Any] = {}
+    for section, keys in SCHEMA.items():
+        if section not in raw and section not in ALWAYS_PRESENT:
+            continue
+        given = raw.get(section, {})
+        out: dict[str, Any] = {}
+        for name, value in given.items():
+            where = f"{section}.{name}"
+            if name not in keys:
+                if (section,) in OPEN_TABLES or (section, name) in OPEN_TABLES:
+                    out[name] = copy.deepcopy(value)
+                    continue
+                raise CaseError(source, where, f"unknown key '{name}' in [{section}]", suggest(name, keys))
+            out[name] = coerce(source, where, keys[name], value)
+        for name, spec in keys.items():
+            out.setdefault(name, copy.deepcopy(spec.default))
+        data[section] = out
+    check_consistency(data, source)
+    return data
+
+
+def check_consistency(data: dict[str, Any], source: str) -> None:
+    """Checks that involve more than one key."""
+    time = data["time"]
+    if not time["dt_min"] <= time["dt_initial"] <= time["dt_max"]:
+        raise CaseError(source, "time", "dt_min <= dt_initial <= dt_max does not hold",
+                        f"choose dt_initial between dt_min={time['dt_min']:g} and dt_max={time['dt_max']:g}")
+    threads = data["threads"]
+    if threads["radius"] >= threads["length"] / threads["nodes"]:
+        raise CaseError(source, "threads.radius", "the thread radius is not small against the edge length",
+                        "use fewer nodes or a thinner thread (DER and RFT assume slender edges)")
+    n_nodes = threads["count"] * threads["nodes"] + 1
+    for index in data["constraints"]["fixed_nodes"]:
+        if not 0 <= index < n_nodes:
+            raise CaseError(source, "constraints.fixed_nodes", f"node {index} does not exist",
+                            f"use node indices from 0 to {n_nodes - 1}")
+    for index in data["constraints"]["fixed_twist"]:
+        if not 0 <= index < n_nodes - 1:
+            raise CaseError(source, "constraints.fixed_twist", f"edge {index} does not exist",
+                            f"use edge indices from 0 to {n_nodes - 2}")
+
+
+def read_toml(path: Path) -> dict[str, Any]:
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise CaseError(str(path), "", f"cannot read the file ({error.strerror})",
+                        "check the path") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as error:
+        raise CaseError(str(path), "", f"is not valid TOML ({error})",
+                        "correct the syntax at the line and column given") from None
+
+
+def load_case(path: str | Path, overrides: list[str] = ()) -> Case:
+    """Read, override and validate a case file."""
+    path = Path(path)
+    raw = read_toml(path)
+    for assignment in overrides:
+        apply_override(raw, assignment)
+    return Case(validate(raw, str(path)), str(path), path.parent)
+
+
+def case_from_dict(raw: dict[str, Any], source: str = "<dict>") -> Case:
+    """Validate a case given as a nested dict (for scripts and tests)."""
+    return Case(validate(copy.deepcopy(raw), source), source)
+
+
+def dumps_toml(data: dict[str, Any]) -> str:
+    """Write nested dicts of scalars and lists as TOML (enough for resolved cases)."""
+    lines: list[str] = []
+
+    def scalar(value):
+        if isinstance(value, bool):
+            return "true" if value else "false"
+        if isinstance(value, str):
+            return json.dumps(value)
+        if isinstance(value, float):
+            return repr(value)
+        if isinstance(value, list):
+            return "[" + ", ".join(scalar(v) for v in value) + "]"
+        return str(value)
+
+    def table(name, content):
+        plain = {k: v for k, v in content.items() if not isinstance(v, dict)}
+        nested = {k: v for k, v in content.items() if isinstance(v, dict)}
+        if plain or not nested:
+            lines.append(f"[{name}]")
+            lines.extend(f"{json.dumps(k) if '.' in k else k} = {scalar(v)}" for k, v in plain.items())
+            lines.append("")
+        for key, sub in nested.items():
+            table(f"{name}.{key}", sub)
+
+    for section, content in data.items():
+        table(section, content)
+    return "\n".join(lines)

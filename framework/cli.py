@@ -1,0 +1,80 @@
+"""Command line: ``gossamer run | plugins``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .errors import GossamerError
+
+
+def cmd_run(args) -> int:
+    from .case import load_case
+    from .simulation import Simulation, default_out_dir
+
+    case = load_case(args.case, args.set or [])
+    out = Path(args.out) if args.out else default_out_dir(args.case)
+    simulation = Simulation(case, out, echo=not args.quiet)
+    summary = simulation.run()
+    print(f"{summary['status']}: t={summary['t_end']:.6g} s in {summary['steps']} steps "
+          f"({summary['rejected_steps']} rejected, {summary['newton_iterations']} Newton iterations), "
+          f"wall {summary['wall_time']:.2f} s; spider z={summary['final_position'][2]:.6g} m, "
+          f"vz={summary['final_velocity'][2]:.6g} m/s -> {out}")
+    return 0 if summary["status"] == "finished" else 1
+
+
+def cmd_plugins(args) -> int:
+    from .plugins import build_registry
+
+    registry = build_registry()
+
+    def keys(spec):
+        return ", ".join(f"{k} [{s.unit}] = {s.default!r}" for k, s in spec.items()) or "(none)"
+
+    print("force terms:")
+    for name, cls in sorted(registry.forces.items()):
+        auto = "" if cls.automatic else " (only via [plugins] extra)"
+        print(f"  {name:16s} {cls.description}{auto}")
+        print(f"  {'':16s} options: {keys(cls.options)}   from: {registry.origin['force:' + name]}")
+    print("field models:")
+    for name, cls in sorted(registry.fields.items()):
+        print(f"  {name:16s} {cls.description}")
+        print(f"  {'':16s} parameters: {keys(cls.parameters)}   from: {registry.origin['field:' + name]}")
+    return 0
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gossamer", description="Ballooning-spider simulations")
+    sub = p.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="run one case file")
+    run.add_argument("case", help="case file (TOML)")
+    run.add_argument("--out", help="run directory (default runs/<case name>)")
+    run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                     help="override a case key (repeatable), value in TOML syntax")
+    run.add_argument("--quiet", action="store_true", help="no progress lines")
+    run.set_defaults(func=cmd_run)
+    plugins = sub.add_parser("plugins", help="list force terms and field models")
+    plugins.set_defaults(func=cmd_plugins)
+    return p
+
+
+def main(argv=None) -> int:
+    args, petsc_args = parser().parse_known_args(argv)
+    unknown = [a for a in petsc_args if not a.startswith("-gossamer_")]
+    if unknown:
+        print(f"gossamer: unknown arguments {' '.join(unknown)} (PETSc options take the prefix "
+              f"-gossamer_, e.g. -gossamer_snes_monitor)", file=sys.stderr)
+        return 2
+    from .solver import init_petsc
+
+    try:
+        init_petsc(petsc_args)
+        return args.func(args)
+    except GossamerError as error:
+        print(f"gossamer: {error}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,133 @@
+"""The force-term contract every force plugin implements.
+
+Sign convention (the one place it is stated): a term returns the generalised
+*force* it exerts on its stencil's DOFs (N on positions, N m on twist angles)
+and the derivative of that force with respect to the same DOFs, dF/dq. The
+assembler forms the backward-Euler residual (paper, Eq. 8)
+
+    R(q) = M/dt^2 (q - q_old - dt v_old) - sum_terms F(q)
+
+and its Jacobian M/dt^2 - sum_terms dF/dq (paper, Eq. 9). A conservative term
+with energy E returns F = -dE/dq and dF/dq = -d2E/dq2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .case import Key, coerce, suggest
+from .errors import CaseError
+
+
+@dataclass
+class StepContext:
+    """What a term may read about the step being solved (t_new = t_old + dt)."""
+
+    t_old: float
+    dt: float
+    q_old: np.ndarray
+    v_old: np.ndarray
+
+    @property
+    def t_new(self) -> float:
+        return self.t_old + self.dt
+
+
+class ForceTerm:
+    """Base class of force terms.
+
+    Subclasses set ``name``, ``description`` and ``options`` (configuration
+    keys read from ``[plugins.<name>]``), implement :meth:`stencils` and
+    :meth:`evaluate`, and may override :meth:`left_out`, :meth:`begin_step`
+    and :meth:`accept_step`.
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    options: ClassVar[dict[str, Key]] = {}
+    has_jacobian: ClassVar[bool] = True
+    # Terms that the scene selects by themselves; others only via [plugins] extra.
+    automatic: ClassVar[bool] = True
+
+    def __init__(self, scene, config: dict[str, Any] | None = None):
+        self.scene = scene
+        self.config = self.resolve_options(config or {}, scene.case_source)
+
+    @classmethod
+    def resolve_options(cls, given: dict[str, Any], source: str = "<case>") -> dict[str, Any]:
+        out = {}
+        for key, value in given.items():
+            where = f"plugins.{cls.name}.{key}"
+            if key not in cls.options:
+                raise CaseError(source, where, f"force term '{cls.name}' has no option '{key}'",
+                                suggest(key, cls.options) if cls.options else "remove it; this term has no options")
+            out[key] = coerce(source, where, cls.options[key], value)
+        for key, spec in cls.options.items():
+            out.setdefault(key, spec.default)
+        return out
+
+    @classmethod
+    def left_out(cls, scene) -> str | None:
+        """Why the scene does not need this term, or None if it does."""
+        return None
+
+    def stencils(self) -> list[np.ndarray]:
+        """Global DOF indices, one int array (n_stencils, width) per block; asked once."""
+        raise NotImplementedError
+
+    def begin_step(self, q_old: np.ndarray, step: StepContext) -> None:
+        """Called once before the Newton solve of a step (e.g. store old frames)."""
+
+    def evaluate(self, q: np.ndarray, step: StepContext, jacobian: bool = True):
+        """Local forces and Jacobians, one ``(F, dFdq)`` pair per stencil block.
+
+        ``F`` has shape (n_stencils, width); ``dFdq`` (n_stencils, width, width),
+        or None when ``jacobian`` is False or the term has no Jacobian.
+        """
+        raise NotImplementedError
+
+    def accept_step(self, q_new: np.ndarray, step: StepContext) -> None:
+        """Called once when a step is accepted (commit internal state)."""
+
+    def state(self) -> dict[str, np.ndarray]:
+        """Internal state to checkpoint (arrays); empty for stateless terms."""
+        return {}
+
+    def restore(self, saved: dict[str, np.ndarray]) -> None:
+        """Inverse of :meth:`state`."""
+
+
+class FieldModel:
+    """Base class of electric-field models E(z) along z (V/m).
+
+    Subclasses set ``name``, ``description`` and ``parameters`` (keys of the
+    ``[field]`` section) and implement :meth:`value` returning E(z) and dE/dz.
+    """
+
+    name: ClassVar[str] = ""
+    description: ClassVar[str] = ""
+    parameters: ClassVar[dict[str, Key]] = {}
+
+    def __init__(self, config: dict[str, Any] | None = None, source: str = "<case>"):
+        given = dict(config or {})
+        given.pop("model", None)
+        self.config = {}
+        for key, value in given.items():
+            where = f"field.{key}"
+            if key not in self.parameters:
+                raise CaseError(source, where, f"field model '{self.name}' has no parameter '{key}'",
+                                suggest(key, self.parameters))
+            self.config[key] = coerce(source, where, self.parameters[key], value)
+        for key, spec in self.parameters.items():
+            self.config.setdefault(key, spec.default)
+
+    def value(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """E(z) in V/m and dE/dz in V/m^2, vectorised over z."""
+        raise NotImplementedError
+
+    def far_field(self) -> float:
+        """E0 of the paper's normalised quantities (V/m): the field the spider meets once airborne."""
+        raise NotImplementedError

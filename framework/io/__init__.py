@@ -1,0 +1,1 @@
+"""Run output: VTK time series for ParaView, step history, summary."""

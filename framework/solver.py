@@ -1,0 +1,201 @@
+"""Newton's method for one backward-Euler step with PETSc SNES (paper, Algorithm 1).
+
+All PETSc objects live on ``PETSc.COMM_SELF``: one case never spans ranks.
+The Jacobian has the assembler's fixed COO pattern (``setPreallocationCOO``
+once, ``setValuesCOO`` per iteration). The unknowns are the step's displacements
+q - q_old of the free DOFs. A step has converged when the scaled residual
+(force rows over the reference force, twist rows over the reference moment)
+is below ``ftol`` in the max norm, or when the Newton update is below
+``stol`` times the thread length: then the remaining residual is round-off
+of stiff forces (EA/dl ~ 1e5 N/m turns eps |x| into ~1e-12 N) and moves no
+node by more than the update.
+
+PETSc options come from ``[solver.petsc]`` (nested tables are joined with
+``_``) and from the command line under the prefix ``gossamer_``; the command
+line wins, and case options are removed from the database after each use so
+cases run one after another do not leak options into each other.
+"""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def init_petsc(argv=None):
+    """Initialise petsc4py once with the given PETSc options (the CLI passes its -gossamer_ ones)."""
+    import petsc4py
+
+    if not getattr(init_petsc, "done", False):
+        args = [sys.argv[0], *(argv or [])]
+        petsc4py.init(args)
+        init_petsc.done = True
+    from petsc4py import PETSc
+
+    return PETSc
+
+
+PREFIX = "gossamer_"
+
+
+def flatten_options(table: dict, parent: str = "") -> dict[str, str]:
+    """``{"ksp": {"type": "preonly"}}`` -> ``{"ksp_type": "preonly"}`` (PETSc option names)."""
+    flat = {}
+    for key, value in table.items():
+        name = f"{parent}_{key}" if parent else str(key)
+        name = name.lstrip("-")
+        if isinstance(value, dict):
+            flat.update(flatten_options(value, name))
+        elif isinstance(value, bool):
+            flat[name] = "true" if value else "false"
+        elif value is None or value == "":
+            flat[name] = ""
+        else:
+            flat[name] = str(value)
+    return flat
+
+
+class ScopedOptions:
+    """Insert options under a prefix for the duration of a ``with`` block."""
+
+    def __init__(self, PETSc, options: dict[str, str], prefix: str = PREFIX):
+        self.database = PETSc.Options()
+        self.options, self.prefix = options, prefix
+        self.inserted: list[str] = []
+
+    def __enter__(self):
+        for key, value in self.options.items():
+            full = self.prefix + key
+            if not self.database.hasName(full):  # the command line wins
+                self.database.setValue(full, value)
+                self.inserted.append(full)
+        return self
+
+    def __exit__(self, *exc):
+        for full in self.inserted:
+            self.database.delValue(full)
+        self.inserted.clear()
+
+
+@dataclass
+class SolveResult:
+    converged: bool
+    iterations: int
+    linear_iterations: int
+    reason: str
+    residual: float  # max-norm of the scaled residual at the end
+    error: Exception | None = None
+
+
+class NewtonSolver:
+    """SNES Newton line-search solver on the free DOFs of an assembler."""
+
+    def __init__(self, assembler, solver_config: dict, PETSc=None):
+        self.PETSc = PETSc or init_petsc()
+        self.assembler = assembler
+        self.ftol = solver_config["ftol"]
+        self.stol = solver_config["stol"] * assembler.scene.reference_length
+        self.max_iterations = solver_config["max_iterations"]
+        self.step = None
+        self.q_old = None
+        self.last_residual = np.inf
+        self._error = None
+
+        PETSc = self.PETSc
+        n = assembler.n_free
+        comm = PETSc.COMM_SELF
+        self.x = PETSc.Vec().createSeq(n, comm=comm)
+        self.f = PETSc.Vec().createSeq(n, comm=comm)
+        self.J = PETSc.Mat().create(comm=comm)
+        self.J.setSizes([n, n])
+        self.J.setType(PETSc.Mat.Type.AIJ)
+        # PETSc may reorder the index arrays it is given: hand it copies.
+        self.J.setPreallocationCOO(assembler.coo_rows.copy(), assembler.coo_cols.copy())
+
+        self.snes = PETSc.SNES().create(comm=comm)
+        self.snes.setOptionsPrefix(PREFIX)
+        self.snes.setFunction(self._function, self.f)
+        self.snes.setJacobian(self._jacobian, self.J, self.J)
+        self.snes.setConvergenceTest(self._converged)
+
+        defaults = {
+            "snes_type": "newtonls",
+            "snes_linesearch_type": solver_config["line_search"],
+            "snes_max_it": str(self.max_iterations),
+            "snes_max_funcs": str(100 * self.max_iterations),
+            "ksp_type": "preonly",
+            "pc_type": "lu",
+            "pc_factor_mat_ordering_type": "nd",
+            "pc_factor_shift_type": "inblocks",
+        }
+        defaults.update(flatten_options(solver_config.get("petsc", {})))
+        self.options = defaults
+        with ScopedOptions(PETSc, self.options):
+            self.snes.setFromOptions()
+
+    def _function(self, snes, x, f):
+        try:
+            q = self.assembler.full_state(x.getArray(readonly=True), self.q_old)
+            f.setArray(self.assembler.residual(q, self.step))
+        except Exception as error:  # handed back to solve(); the NaN residual stops SNES
+            self._error = self._error or error
+            f.set(np.nan)
+
+    def _jacobian(self, snes, x, J, P):
+        try:
+            q = self.assembler.full_state(x.getArray(readonly=True), self.q_old)
+            _, values = self.assembler.residual_and_jacobian(q, self.step)
+        except Exception as error:
+            self._error = self._error or error
+            values = np.full(self.assembler.n_values, np.nan)
+        P.setValuesCOO(values, addv=self.PETSc.InsertMode.INSERT_VALUES)
+        P.assemble()
+
+    def _converged(self, snes, it, norms):
+        Reason = self.PETSc.SNES.ConvergedReason
+        if self._error is not None:
+            return Reason.DIVERGED_FUNCTION_DOMAIN
+        residual = self.f.norm(self.PETSc.NormType.INFINITY)
+        self.last_residual = residual
+        if not np.isfinite(residual):
+            return Reason.DIVERGED_FNORM_NAN
+        if residual <= self.ftol:
+            return Reason.CONVERGED_FNORM_ABS
+        if it > 0:
+            update = snes.getSolutionUpdate().norm(self.PETSc.NormType.INFINITY)
+            if update <= self.stol:
+                return Reason.CONVERGED_SNORM_RELATIVE
+        if it >= self.max_iterations:
+            return Reason.DIVERGED_MAX_IT
+        return Reason.ITERATING
+
+    def solve(self, guess: np.ndarray, step) -> tuple[np.ndarray, SolveResult]:
+        """Solve R(q) = 0 from ``guess`` (full DOF vector); returns the full solution."""
+        self.step, self.q_old, self._error = step, step.q_old, None
+        free = self.assembler.free
+        self.x.setArray(guess[free] - step.q_old[free])
+        with ScopedOptions(self.PETSc, self.options):
+            self.snes.solve(None, self.x)
+        reason = self.snes.getConvergedReason()
+        result = SolveResult(
+            converged=reason > 0 and self._error is None,
+            iterations=self.snes.getIterationNumber(),
+            linear_iterations=self.snes.getLinearSolveIterations(),
+            reason=reason_name(self.PETSc, reason),
+            residual=float(self.last_residual),
+            error=self._error,
+        )
+        q = self.assembler.full_state(self.x.getArray(readonly=True), step.q_old)
+        return q, result
+
+    def destroy(self):
+        for obj in (self.snes, self.J, self.x, self.f):
+            obj.destroy()
+
+
+def reason_name(PETSc, reason: int) -> str:
+    names = {getattr(PETSc.SNES.ConvergedReason, k): k for k in dir(PETSc.SNES.ConvergedReason)
+             if k.isupper()}
+    return names.get(reason, str(reason))

@@ -1,0 +1,133 @@
+"""Backward-Euler time stepping with adaptive step size (paper, Eq. 8 and Sec. II B).
+
+Each step solves R(q_new) = 0 by Newton's method; the new velocity is
+(q_new - q_old)/dt (paper, Eq. 10). A step whose Newton solve fails is
+rejected and retried with a smaller dt; below ``dt_min`` the run stops.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .force_term import StepContext
+
+
+class PaperController:
+    """The paper's rule: dt / factor on failure; dt * factor after ``grow_after`` good steps."""
+
+    def __init__(self, time_config: dict):
+        self.factor = time_config["factor"]
+        self.grow_after = time_config["grow_after"]
+        self.dt_max = time_config["dt_max"]
+        self.good_steps = 0
+
+    def accepted(self, dt: float, iterations: int) -> float:
+        self.good_steps += 1
+        if self.good_steps >= self.grow_after:
+            self.good_steps = 0
+            return min(dt * self.factor, self.dt_max)
+        return min(dt, self.dt_max)
+
+    def rejected(self, dt: float) -> float:
+        self.good_steps = 0
+        return dt / self.factor
+
+
+class NewtonController:
+    """Smooth rule: scale dt by (target / iterations)^(1/2), between 1/2 and 2; dt / 4 on failure."""
+
+    def __init__(self, time_config: dict):
+        self.target = time_config["target_iterations"]
+        self.dt_max = time_config["dt_max"]
+
+    def accepted(self, dt: float, iterations: int) -> float:
+        ratio = np.sqrt(self.target / max(iterations, 1))
+        return min(dt * float(np.clip(ratio, 0.5, 2.0)), self.dt_max)
+
+    def rejected(self, dt: float) -> float:
+        return dt / 4.0
+
+
+CONTROLLERS = {"paper": PaperController, "newton": NewtonController}
+
+
+@dataclass
+class StepRecord:
+    """One attempted step."""
+
+    t: float
+    dt: float
+    accepted: bool
+    iterations: int
+    linear_iterations: int
+    reason: str
+    residual: float
+
+
+class Integrator:
+    """State (t, q, v) advanced by backward Euler with an adaptive controller."""
+
+    def __init__(self, scene, assembler, solver, terms, time_config: dict, predictor: str = "velocity"):
+        self.scene, self.assembler, self.solver, self.terms = scene, assembler, solver, list(terms)
+        self.controller = CONTROLLERS[time_config["controller"]](time_config)
+        self.dt_min = time_config["dt_min"]
+        self.dt_max = time_config["dt_max"]
+        self.predictor = predictor
+        self.t = 0.0
+        self.q = scene.q0.copy()
+        self.v = np.zeros(scene.ndof)
+        self.dt = time_config["dt_initial"]
+
+    def context(self, dt: float) -> StepContext:
+        return StepContext(t_old=self.t, dt=dt, q_old=self.q, v_old=self.v)
+
+    def attempt(self, dt: float) -> tuple[np.ndarray, StepRecord, StepContext]:
+        """One Newton solve of a step of size ``dt`` from the current state."""
+        step = self.context(dt)
+        for term in self.terms:
+            term.begin_step(self.q, step)
+        guess = self.q + dt * self.v if self.predictor == "velocity" else self.q.copy()
+        guess[self.scene.fixed] = self.q[self.scene.fixed]
+        q_new, result = self.solver.solve(guess, step)
+        record = StepRecord(self.t + dt, dt, result.converged, result.iterations,
+                            result.linear_iterations, result.reason, result.residual)
+        self.last_error = result.error
+        return q_new, record, step
+
+    def advance(self, dt_limit: float) -> tuple[StepRecord, list[StepRecord]]:
+        """Take one accepted step no longer than ``dt_limit``; returns it and the rejected tries.
+
+        Raises StepFailure when dt falls below ``dt_min``.
+        """
+        rejected = []
+        while True:
+            dt = min(self.dt, dt_limit)
+            q_new, record, step = self.attempt(dt)
+            if record.accepted:
+                break
+            rejected.append(record)
+            self.dt = self.controller.rejected(dt)
+            if self.dt < self.dt_min:
+                raise StepFailure(self.t, dt, record, self.last_error)
+        for term in self.terms:
+            term.accept_step(q_new, step)
+        self.v = (q_new - self.q) / dt
+        self.q = q_new
+        self.t = record.t
+        # A step clipped by dt_limit (output time, t_end) does not set the next dt.
+        self.dt = self.controller.accepted(max(self.dt, dt), record.iterations)
+        return record, rejected
+
+
+class StepFailure(Exception):
+    """No step above dt_min converged."""
+
+    def __init__(self, t, dt, record, cause=None):
+        self.t, self.dt, self.record, self.cause = t, dt, record, cause
+        detail = f"; cause: {cause}" if cause else ""
+        super().__init__(
+            f"no convergence at t={t:.6g} s even with dt={dt:.3g} s (below dt_min): Newton stopped with "
+            f"{record.reason} after {record.iterations} iterations, scaled residual {record.residual:.3g}"
+            f"{detail}. Fix: lower time.dt_min or time.dt_initial, or raise solver.max_iterations")

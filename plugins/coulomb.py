@@ -1,0 +1,83 @@
+"""Coulomb repulsion between charged nodes (paper, Eq. Coulomb_Appendix).
+
+For every pair i < k of charged nodes, with r = x_i - x_k (m) and charges in C,
+    F_i = k_e q_i q_k r/|r|^3 = -F_k   (N, like charges repel),
+and dF_i/dx_i = K = k_e q_i q_k (I/|r|^3 - 3 r r^T/|r|^5), dF_i/dx_k = -K.
+The paper states k_e = 9e9 N m^2/C^2 (rounded); the default here is the CODATA
+value 8.9875517923e9. The spider (node 0, Q_s) takes part only when
+[charge] spider_in_coulomb is true, as the paper's sum excludes i = 0.
+"""
+
+import numpy as np
+
+from gossamer import ForceTerm, Key, RunFailure, hookimpl
+from gossamer.case import non_negative, positive
+
+
+def coulomb_nodes(scene):
+    """Nodes that take part: charged thread nodes, and the spider if switched in."""
+    nodes = scene.charged_nodes
+    if not (scene.case.has("charge") and scene.case["charge"]["spider_in_coulomb"]):
+        nodes = nodes[nodes != 0]
+    return nodes
+
+
+class Coulomb(ForceTerm):
+    """Pairwise inverse-square repulsion; one 6-DOF stencil [x_i, x_k] per pair i < k."""
+
+    name = "coulomb"
+    description = "Coulomb repulsion k_e q_i q_k r/|r|^3 between charged nodes"
+    order = 40
+    options = {
+        "coulomb_constant": Key("float", 8.9875517923e9, "N m^2/C^2",
+                                "Coulomb constant k_e (the paper rounds it to 9e9)", positive),
+        "min_distance": Key("float", 0.0, "m",
+                            "stop the run when two charged nodes come closer than this", non_negative),
+    }
+
+    @classmethod
+    def left_out(cls, scene):
+        return "fewer than two charged nodes" if coulomb_nodes(scene).size < 2 else None
+
+    def __init__(self, scene, config=None):
+        super().__init__(scene, config)
+        nodes = coulomb_nodes(scene)
+        a, b = np.triu_indices(nodes.size, k=1)
+        self.pair = np.stack([nodes[a], nodes[b]], axis=1)          # (n_pairs, 2) with i < k
+        self.qq = self.config["coulomb_constant"] * scene.charge[self.pair[:, 0]] * scene.charge[self.pair[:, 1]]
+        self.dofs = np.concatenate([scene.node_dofs(self.pair[:, 0]), scene.node_dofs(self.pair[:, 1])], axis=1)
+
+    def stencils(self):
+        return [self.dofs]
+
+    def evaluate(self, q, step, jacobian=True):
+        x = self.scene.positions(q)
+        xi, xk = x[self.pair[:, 0]], x[self.pair[:, 1]]
+        r = xi - xk
+        dist = np.linalg.norm(r, axis=1)
+        too_close = (dist == 0.0) | (dist < self.config["min_distance"])
+        if np.any(too_close):
+            p = int(np.flatnonzero(too_close)[0])
+            i, k = self.pair[p]
+            raise RunFailure(
+                f"coulomb: charged nodes {i} at {xi[p].tolist()} m and {k} at {xk[p].tolist()} m are "
+                f"{dist[p]:.3g} m apart (min_distance {self.config['min_distance']:g} m) at "
+                f"t = {step.t_new:.6g} s. Fix: lower [plugins.coulomb] min_distance, or reduce dt/charges")
+        inv3 = 1.0 / dist ** 3
+        Fi = (self.qq * inv3)[:, None] * r
+        F = np.concatenate([Fi, -Fi], axis=1)
+        J = None
+        if jacobian:
+            K = self.qq[:, None, None] * (inv3[:, None, None] * np.eye(3)
+                                          - 3.0 * (inv3 / dist ** 2)[:, None, None] * r[:, :, None] * r[:, None, :])
+            J = np.empty((len(r), 6, 6))
+            J[:, :3, :3] = K
+            J[:, 3:, 3:] = K
+            J[:, :3, 3:] = -K
+            J[:, 3:, :3] = -K
+        return [(F, J)]
+
+
+@hookimpl
+def gossamer_register_forces(registry):
+    registry.add_force(Coulomb)

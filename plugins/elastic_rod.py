@@ -1,0 +1,131 @@
+"""Discrete Elastic Rods: stretching of every edge, bending and twisting at internal thread nodes.
+
+Energies (Bergou et al. 2008/2010; paper, Sec. II B): stretching
+E_s = 1/2 EA dl (|e|/dl - 1)^2, bending E_b = 1/2 EI/l_k |kappa - kappa_bar|^2,
+twisting E_t = 1/2 GJ/l_k (theta^k - theta^{k-1} + m_ref)^2, with EA = Y pi r^2,
+EI = Y pi r^4/4, GJ = G pi r^4/2. Reference frames follow the edges by
+time-parallel transport and are committed when a step is accepted; the
+force is the exact gradient of the energy with frames carried that way
+(``der_kernels.transport_correction``), so at a state whose frames are
+adapted the Hessian is its exact derivative. The junction at the spider
+carries no bending or twisting (paper, Sec. II B).
+"""
+
+import numpy as np
+
+from gossamer import ForceTerm, Key, hookimpl
+
+from . import der_kernels as der
+
+
+class ElasticRod(ForceTerm):
+    """Stretch (6-DOF edge stencils) and bend + twist (11-DOF stencils) of all threads."""
+
+    name = "elastic_rod"
+    description = "DER stretching, bending and twisting of the threads (Bergou 2010)"
+    order = 10
+    options = {
+        "twist": Key("bool", True, "-", "include twisting; false holds all twist angles at zero"),
+        "bending": Key("bool", True, "-", "include bending (false: a chain of springs)"),
+    }
+
+    def __init__(self, scene, config=None):
+        super().__init__(scene, config)
+        th = scene.case["threads"]
+        r = th["radius"]
+        shear = th["shear_modulus"] or th["youngs_modulus"] / (2.0 * (1.0 + th["poisson_ratio"]))
+        self.EA = th["youngs_modulus"] * np.pi * r ** 2
+        self.EI = th["youngs_modulus"] * np.pi * r ** 4 / 4.0
+        self.GJ = shear * np.pi * r ** 4 / 2.0
+        self.rest = scene.rest_length
+        edges = scene.edge_nodes
+        self.stretch_dofs = np.concatenate([scene.node_dofs(edges[:, 0]), scene.node_dofs(edges[:, 1])], axis=1)
+
+        nodes, pair = scene.bend_nodes, scene.bend_edges
+        self.e_idx, self.f_idx = pair[:, 0], pair[:, 1]
+        self.bend_dofs = np.concatenate([
+            scene.node_dofs(nodes[:, 0]), scene.twist_dofs(pair[:, 0])[:, None],
+            scene.node_dofs(nodes[:, 1]), scene.twist_dofs(pair[:, 1])[:, None],
+            scene.node_dofs(nodes[:, 2])], axis=1)
+        self.bend_nodes = nodes
+        self.l_k = 0.5 * (self.rest[self.e_idx] + self.rest[self.f_idx])
+        self.kappa_bar = np.zeros((len(nodes), 2))
+        if not self.config["twist"]:
+            scene.fixed[scene.twist_dofs(np.arange(scene.n_edges))] = True
+
+        tangent = self.tangents(scene.q0)
+        self.a1 = initial_frames(scene, tangent)
+        self.tangent = tangent
+        self.ref_twist = np.zeros(len(nodes))
+        self._trial = None
+
+    def tangents(self, q):
+        x = self.scene.positions(q)
+        e = x[self.scene.edge_nodes[:, 1]] - x[self.scene.edge_nodes[:, 0]]
+        return e / np.linalg.norm(e, axis=1, keepdims=True)
+
+    def frames(self, q):
+        """Reference frames transported in time to q, material frames and reference twist."""
+        t = self.tangents(q)
+        a1 = der.parallel_transport(self.a1, self.tangent, t)
+        a1 -= np.sum(a1 * t, axis=1, keepdims=True) * t
+        a1 /= np.linalg.norm(a1, axis=1, keepdims=True)
+        a2 = np.cross(t, a1)
+        m1, m2 = der.material_frame(a1, a2, self.scene.thetas(q))
+        ref_twist = der.reference_twist(a1[self.e_idx], a1[self.f_idx], t[self.e_idx], t[self.f_idx],
+                                        self.ref_twist)
+        return t, a1, m1, m2, ref_twist
+
+    def stencils(self):
+        return [self.stretch_dofs, self.bend_dofs]
+
+    def evaluate(self, q, step, jacobian=True):
+        x = self.scene.positions(q)
+        edges = self.scene.edge_nodes
+        _, grad_s, hess_s = der.stretch(x[edges[:, 0]], x[edges[:, 1]], self.rest, self.EA)
+        t, a1, m1, m2, ref_twist = self.frames(q)
+        self._trial = (q, t, a1, ref_twist)
+        n = self.bend_nodes
+        x0, x1, x2 = x[n[:, 0]], x[n[:, 1]], x[n[:, 2]]
+        grad_b = np.zeros((len(n), 11))
+        hess_b = np.zeros((len(n), 11, 11))
+        if self.config["bending"]:
+            e, f = self.e_idx, self.f_idx
+            _, g, h = der.bend(x0, x1, x2, m1[e], m2[e], m1[f], m2[f], self.kappa_bar, self.l_k, self.EI)
+            grad_b += g
+            hess_b += h
+        if self.config["twist"]:
+            theta = self.scene.thetas(q)
+            _, g, h = der.twist(x0, x1, x2, theta[self.e_idx], theta[self.f_idx], ref_twist,
+                                np.zeros(len(n)), self.l_k, self.GJ)
+            grad_b += g
+            hess_b += h
+        grad_b = der.transport_correction(grad_b, x0, x1, x2, self.tangent[self.e_idx], self.tangent[self.f_idx])
+        return [(-grad_s, -hess_s if jacobian else None), (-grad_b, -hess_b if jacobian else None)]
+
+    def accept_step(self, q_new, step):
+        t, a1, _, _, ref_twist = self.frames(q_new)
+        self.tangent, self.a1, self.ref_twist = t, a1, ref_twist
+
+    def state(self):
+        return {"tangent": self.tangent, "a1": self.a1, "ref_twist": self.ref_twist}
+
+    def restore(self, saved):
+        self.tangent, self.a1, self.ref_twist = saved["tangent"], saved["a1"], saved["ref_twist"]
+
+
+def initial_frames(scene, tangent):
+    """Reference directors a1 with zero reference twist: space-parallel transport along each thread."""
+    a1 = np.empty_like(tangent)
+    n_per = scene.nodes_per_thread
+    first = np.arange(scene.n_threads) * n_per
+    a1[first], _ = der.frames_from_tangents(tangent[first])
+    # Transport edge by edge along all threads at once (a loop over the N_t edges of a thread).
+    for k in range(1, n_per):
+        a1[first + k] = der.parallel_transport(a1[first + k - 1], tangent[first + k - 1], tangent[first + k])
+    return a1
+
+
+@hookimpl
+def gossamer_register_forces(registry):
+    registry.add_force(ElasticRod)

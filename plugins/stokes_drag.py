@@ -1,0 +1,46 @@
+"""Stokes drag on the spider body, F_0 = -6 pi mu r_s (v_0 - u_air) (paper, Sec. II B).
+
+v_0 = (x_0 - x_0_old)/dt is the backward-Euler velocity of the spider node (m/s),
+mu the air viscosity (Pa s), r_s the body radius (m), u_air the uniform
+background air velocity (m/s); the force is in N.
+"""
+
+import numpy as np
+
+from gossamer import ForceTerm, hookimpl
+
+
+class StokesDrag(ForceTerm):
+    """Drag of a sphere at node 0; linear in x_0, Jacobian -6 pi mu r_s/dt I."""
+
+    name = "stokes_drag"
+    description = "Stokes drag on the spherical spider body, -6 pi mu r_s (v - u_air)"
+    order = 31
+
+    @classmethod
+    def left_out(cls, scene):
+        return "no [air] section" if not scene.case.has("air") else None
+
+    def __init__(self, scene, config=None):
+        super().__init__(scene, config)
+        air = scene.case["air"]
+        self.coefficient = 6.0 * np.pi * air["viscosity"] * scene.case["spider"]["radius"]  # N s/m
+        self.u_air = np.asarray(air["velocity"], dtype=float)
+        self.dofs = scene.node_dofs([0])  # (1, 3)
+
+    def stencils(self):
+        return [self.dofs]
+
+    def evaluate(self, q, step, jacobian=True):
+        idx = self.dofs
+        v = (q[idx] - step.q_old[idx]) / step.dt - self.u_air
+        F = -self.coefficient * v
+        J = None
+        if jacobian:
+            J = np.broadcast_to(-self.coefficient / step.dt * np.eye(3), (1, 3, 3)).copy()
+        return [(F, J)]
+
+
+@hookimpl
+def gossamer_register_forces(registry):
+    registry.add_force(StokesDrag)

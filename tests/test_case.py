@@ -1,0 +1,95 @@
+"""Case files: defaults, refusals with file/key/fix, overrides, ids, round trip."""
+
+import tomllib
+
+import pytest
+
+from gossamer.case import SCHEMA, apply_override, case_from_dict, load_case, validate
+from gossamer.errors import CaseError
+
+
+def refuse(raw, *fragments):
+    with pytest.raises(CaseError) as info:
+        validate(raw, "bad.toml")
+    text = str(info.value)
+    assert text.startswith("bad.toml: ")
+    assert "Fix: " in text
+    for fragment in fragments:
+        assert fragment in text, text
+    return text
+
+
+def test_defaults_are_the_papers_values():
+    data = validate({})
+    assert data["spider"]["mass"] == 1e-6
+    assert data["spider"]["radius"] == 1e-3
+    assert data["spider"]["charge"] == 3e-12
+    assert data["threads"]["radius"] == 300e-9
+    assert data["threads"]["density"] == 1200.0
+    assert data["threads"]["nodes"] == 100
+    assert data["threads"]["spacing"] == 100e-6
+    assert data["gravity"]["g"] == 9.81
+    assert data["time"]["dt_max"] == 0.1
+    # Physics sections switch terms on by being present: absent means absent.
+    assert "air" not in data and "charge" not in data and "field" not in data
+    assert validate({"air": {}})["air"]["viscosity"] == 18.37e-6
+
+
+def test_unknown_section_and_key_suggest_the_right_name():
+    refuse({"thread": {}}, "[thread]", "did you mean 'threads'?")
+    refuse({"threads": {"node": 10}}, "[threads.node]", "unknown key 'node'", "did you mean 'nodes'?")
+
+
+@pytest.mark.parametrize("raw, fragment", [
+    ({"threads": {"nodes": 0}}, "[threads.nodes]"),
+    ({"threads": {"length": -1.0}}, "[threads.length]"),
+    ({"threads": {"nodes": 2.5}}, "expected an integer"),
+    ({"spider": {"mass": "heavy"}}, "expected a number"),
+    ({"spider": {"position": [0, 0]}}, "three numbers"),
+    ({"charge": {"distribution": "tips"}}, "did you mean 'tip'"),
+    ({"time": {"dt_initial": 1.0, "dt_max": 0.1}}, "dt_min <= dt_initial <= dt_max"),
+    ({"threads": {"radius": 1e-2}}, "slender"),
+    ({"constraints": {"fixed_nodes": [500]}}, "node 500 does not exist"),
+    ({"air": {"viscosity": 0.0}}, "must be > 0"),
+    ({"gravity": {"g": True}}, "expected a number"),
+])
+def test_non_physical_or_mistyped_values_are_refused(raw, fragment):
+    refuse(raw, fragment)
+
+
+def test_override_parses_toml_values_and_nests():
+    raw = {}
+    apply_override(raw, "threads.count=4")
+    apply_override(raw, "charge.distribution=uniform")
+    apply_override(raw, "air.velocity=[0, 0, 0.1]")
+    apply_override(raw, "solver.petsc.snes_monitor=")
+    assert raw["threads"]["count"] == 4
+    assert raw["charge"]["distribution"] == "uniform"
+    assert raw["air"]["velocity"] == [0, 0, 0.1]
+    with pytest.raises(CaseError, match="section.key=value"):
+        apply_override(raw, "threads.count")
+
+
+def test_load_case_reports_toml_syntax_with_the_file(tmp_path):
+    path = tmp_path / "broken.toml"
+    path.write_text("[threads\ncount = 2\n")
+    with pytest.raises(CaseError) as info:
+        load_case(path)
+    assert str(path) in str(info.value) and "not valid TOML" in str(info.value)
+
+
+def test_resolved_case_round_trips_through_toml_and_keeps_its_id():
+    case = case_from_dict({"threads": {"count": 3}, "charge": {"total": 1e-9},
+                           "solver": {"petsc": {"ksp": {"type": "preonly"}}}})
+    again = validate(tomllib.loads(case.to_toml()))
+    assert again == case.data
+    assert case_from_dict(again).case_id == case.case_id
+    assert case_from_dict({"threads": {"count": 4}}).case_id != case.case_id
+
+
+def test_every_schema_key_has_unit_doc_and_a_valid_default():
+    for section, keys in SCHEMA.items():
+        for name, key in keys.items():
+            assert key.unit and key.doc, (section, name)
+    # The defaults themselves must pass validation with every section present.
+    validate({section: {} for section in SCHEMA})
