@@ -12,6 +12,8 @@ VENV := .venv
 PY := $(VENV)/bin/python
 SYSTEM_PACKAGES := build-essential pkg-config libopenblas-dev liblapack-dev \
                    libopenmpi-dev openmpi-bin
+# Only the tests need these: ParaView's pvbatch opens a run headless under Xvfb.
+TEST_SYSTEM_PACKAGES := paraview xvfb xauth
 # Build PETSc without Fortran, X or debugging, on both cores.
 export PETSC_CONFIGURE_OPTIONS ?= --with-fc=0 --with-x=0 --with-debugging=0 \
     --with-make-np=2
@@ -30,15 +32,16 @@ RUN_OUT ?= runs/morley_chamber
 run: setup
 	$(VENV)/bin/gossamer run $(RUN_CASE) --out $(RUN_OUT)
 
-test: setup
+test: setup $(VENV)/.stamp-test-system
 	$(PY) -m pytest
 
 setup: $(VENV)/.stamp-project
 
 system: $(VENV)/.stamp-system
 
-$(VENV)/.stamp-system:
-	@missing=""; for p in $(SYSTEM_PACKAGES); do \
+# Install the Debian packages of $(1) that are missing.
+define apt_install
+	@missing=""; for p in $(1); do \
 	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
 	done; \
 	if [ -n "$$missing" ]; then \
@@ -46,7 +49,15 @@ $(VENV)/.stamp-system:
 	  export DEBIAN_FRONTEND=noninteractive; \
 	  apt-get update -qq && apt-get install -y -qq --no-install-recommends $$missing; \
 	fi
+endef
+
+$(VENV)/.stamp-system:
+	$(call apt_install,$(SYSTEM_PACKAGES))
 	@[ -x $(PY) ] || $(PYTHON) -m venv $(VENV)
+	@touch $@
+
+$(VENV)/.stamp-test-system: $(VENV)/.stamp-system
+	$(call apt_install,$(TEST_SYSTEM_PACKAGES))
 	@touch $@
 
 $(VENV)/.stamp-petsc: $(VENV)/.stamp-system

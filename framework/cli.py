@@ -1,8 +1,15 @@
-"""Command line: ``gossamer run | plugins``."""
+"""Command line: ``gossamer run | plugins | ...``.
+
+Each sub-command is a function ``add_<name>(subparsers)`` that declares its
+arguments and sets ``func``; ``SUBCOMMANDS`` lists them in help order. PETSc
+options (prefix ``-gossamer_``) pass through to PETSc.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import sys
 from pathlib import Path
 
@@ -21,6 +28,10 @@ def cmd_run(args) -> int:
           f"({summary['rejected_steps']} rejected, {summary['newton_iterations']} Newton iterations), "
           f"wall {summary['wall_time']:.2f} s; spider z={summary['final_position'][2]:.6g} m, "
           f"vz={summary['final_velocity'][2]:.6g} m/s -> {out}")
+    if args.render:
+        from .render import render_run
+
+        render_run(out)
     return 0 if summary["status"] == "finished" else 1
 
 
@@ -44,18 +55,35 @@ def cmd_plugins(args) -> int:
     return 0
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="gossamer", description="Ballooning-spider simulations")
-    sub = p.add_subparsers(dest="command", required=True)
+def add_run(sub):
     run = sub.add_parser("run", help="run one case file")
     run.add_argument("case", help="case file (TOML)")
     run.add_argument("--out", help="run directory (default runs/<case name>)")
     run.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                      help="override a case key (repeatable), value in TOML syntax")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
+    run.add_argument("--render", action="store_true", help="render pictures and an animation at the end")
     run.set_defaults(func=cmd_run)
+
+
+def add_plugins(sub):
     plugins = sub.add_parser("plugins", help="list force terms and field models")
     plugins.set_defaults(func=cmd_plugins)
+
+
+SUBCOMMANDS = [add_run, add_plugins]
+# Sub-commands that live in their own module gossamer.<name>, each with add_command(subparsers).
+COMMAND_MODULES = ["render", "sweep", "plot"]
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="gossamer", description="Ballooning-spider simulations")
+    sub = p.add_subparsers(dest="command", required=True)
+    for add in SUBCOMMANDS:
+        add(sub)
+    for name in COMMAND_MODULES:
+        if importlib.util.find_spec(f"gossamer.{name}") is not None:
+            importlib.import_module(f"gossamer.{name}").add_command(sub)
     return p
 
 
