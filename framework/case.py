@@ -116,6 +116,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "every": Key("float", 0.01, "s", "simulated time between VTK frames", positive),
         "vtk": Key("bool", True, "-", "write the VTK time series"),
         "progress": Key("float", 2.0, "s", "wall time between progress lines (0: none)", non_negative),
+        "steady_window": Key("float", 0.2, "s", "v_z must stay in its band this long to count as steady", positive),
+        "steady_rtol": Key("float", 1e-3, "-", "relative band of v_z for the steady state", positive),
     },
     "constraints": {
         "fixed_nodes": Key("ints", [], "-", "node indices held at their initial position (0 is the spider)"),

@@ -20,6 +20,7 @@ from .force_term import StepContext
 from .io.files import write_atomic, write_json
 from .io.history import HistoryWriter
 from .io.vtk import SeriesWriter
+from .observables import ShapeTracker, normalised_quantities, steady_state
 from .plugins import build_registry, plugin_manager
 from .scene import build_scene
 from .solver import NewtonSolver
@@ -110,11 +111,39 @@ class Simulation:
             lines.append(f"left out: {name} ({reason})")
         return "\n".join(lines)
 
-    def frame_data(self, q, step):
-        """Per-node force of each active term, for the VTK frames."""
-        forces = self.assembler.term_forces(q, step)
+    def current_context(self, dt: float) -> StepContext:
+        """A step context whose velocity (q - q_old)/dt is the current one (for drag output)."""
+        integ = self.integrator
+        return StepContext(integ.t - dt, dt, integ.q - dt * integ.v, integ.v)
+
+    def frame_data(self, dt: float):
+        """Per-node force of each active term at the current state, for the VTK frames."""
+        forces = self.assembler.term_forces(self.integrator.q, self.current_context(dt))
         n3 = 3 * self.scene.n_nodes
         return {f"force_{name}": f[:n3].reshape(-1, 3) for name, f in forces.items()}
+
+    def force_balance(self, dt: float) -> dict:
+        """Total z force of each term on the whole network (N) at the current state."""
+        forces = self.assembler.term_forces(self.integrator.q, self.current_context(dt))
+        n3 = 3 * self.scene.n_nodes
+        return {name: float(f[2:n3:3].sum()) for name, f in forces.items()}
+
+    def observables(self, times, vz, dt_last, shape: ShapeTracker) -> dict:
+        """Steady state, normalised quantities and shape figures for summary.json."""
+        case = self.case
+        E0 = self.scene.field_model.far_field() if self.scene.field_model is not None else None
+        norm = normalised_quantities(case, E0)
+        v_floor = 1e-3 * abs(norm["v_char"]) if norm["v_char"] else 1e-6
+        out = steady_state(np.asarray(times), np.asarray(vz), case["output"]["steady_window"],
+                           case["output"]["steady_rtol"], v_floor)
+        v_char = norm.pop("v_char")
+        out["v_bar"] = out["terminal_velocity"] / v_char if v_char and out["terminal_velocity"] is not None else None
+        out.update(norm)
+        out.update(shape.cone(self.integrator.q))
+        balance = self.force_balance(dt_last)
+        out["force_balance"] = balance
+        out["force_imbalance"] = abs(sum(balance.values())) / self.scene.reference_force
+        return out
 
     def run(self) -> dict:
         """March to t_end, writing output as it goes; returns the summary."""
@@ -139,9 +168,14 @@ class Simulation:
         last_progress = wall0
         progress_every = case["output"]["progress"]
 
+        dt_last = integ.dt
+        times, vz = [0.0], [0.0]
+        self.spider_track = [(0.0, float(integ.q[2]), 0.0)]  # (t, z, v_z) per accepted step
+        shape = ShapeTracker(scene)
+        shape.update(0.0, integ.q)
+
         def frame():
-            step = StepContext(integ.t, max(integ.dt, 1e-300), integ.q, integ.v)
-            series.write(scene, integ.q, integ.v, integ.t, self.frame_data(integ.q, step))
+            series.write(scene, integ.q, integ.v, integ.t, self.frame_data(dt_last))
 
         if series is not None:
             frame()
@@ -160,6 +194,11 @@ class Simulation:
                     stats["largest_rejected_dt"] = max(stats["largest_rejected_dt"],
                                                        max(r.dt for r in rejected))
                 x0, v0 = integ.q[:3], integ.v[:3]
+                dt_last = record.dt
+                times.append(integ.t)
+                vz.append(float(v0[2]))
+                self.spider_track.append((integ.t, float(x0[2]), float(v0[2])))
+                shape.update(integ.t, integ.q)
                 if history is not None:
                     history.write(integ.t, record.dt, x0, v0, record.iterations, record.linear_iterations,
                                   record.residual, len(rejected))
@@ -198,6 +237,7 @@ class Simulation:
             "final_position": integ.q[:3].tolist(),
             "final_velocity": integ.v[:3].tolist(),
             "reference_force": scene.reference_force,
+            **self.observables(times, vz, dt_last, shape),
         }
         if stats["steps"] == 0:
             summary["dt_min_used"] = None

@@ -5,8 +5,11 @@
 with v_k = (x_k - x_k_old)/dt - u_air (m/s), dl_k the Voronoi length (m),
 eta_par = 2 pi mu/(ln(l_t/r_t) - 1/2), eta_perp = 4 pi mu/(ln(l_t/r_t) + 1/2)
 (Pa s) and t_k the node tangent: the normalised sum of the unit tangents of the
-edges meeting at the node (a tip has one edge; the optional spider node uses
-the first edges of all threads). The Jacobian is exact, including dt_k/dx of
+edges meeting at the node (a tip has one edge). By default the spider node
+also takes the RFT drag of the half edges next to it (dl_0 = n_t l_t/(2 N_t),
+tangent from the mean of the first edges), so each thread is dragged over its
+whole length l_t, besides the Stokes drag of the body; ``include_spider =
+false`` leaves those half edges undragged (an O(1/N_t) deficit). The Jacobian is exact, including dt_k/dx of
 the neighbours; with ``lagged_tangent`` the tangents come from q_old, the force
 is linear in q and its (exact) Jacobian is the velocity part alone.
 """
@@ -24,7 +27,7 @@ class RFTDrag(ForceTerm):
     order = 30
     options = {
         "lagged_tangent": Key("bool", False, "-", "node tangents from the previous step (explicit in t_k)"),
-        "include_spider": Key("bool", False, "-", "also apply RFT at the spider node (mean first-edge tangent)"),
+        "include_spider": Key("bool", True, "-", "RFT on the half edges at the spider (node 0, mean first-edge tangent)"),
     }
 
     @classmethod

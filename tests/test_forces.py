@@ -80,13 +80,13 @@ def assert_affine(cls, raw, config=None):
 # ---------------------------------------------------------------- Jacobian checks
 
 @pytest.mark.parametrize("distribution", ["tip", "uniform"])
-@pytest.mark.parametrize("config", [{}, {"include_spider": True}])
+@pytest.mark.parametrize("config", [{}, {"include_spider": False}])
 def test_rft_jacobian_exact_tangent(distribution, config):
     check_term(RFTDrag, case(distribution), config=config)
 
 
 @pytest.mark.parametrize("config", [{"lagged_tangent": True},
-                                    {"lagged_tangent": True, "include_spider": True}])
+                                    {"lagged_tangent": True, "include_spider": False}])
 def test_rft_jacobian_lagged_tangent(config):
     # Linear in q: check_term's Taylor remainder is round-off; assert_affine checks it is.
     check_term(RFTDrag, case(), config=config)
@@ -197,7 +197,7 @@ def test_rft_straight_thread_translation(along):
     scale = coefficient * 0.05 * np.linalg.norm(w)
     np.testing.assert_allclose(F.sum(axis=0), -coefficient * 0.05 * w, rtol=0, atol=1e-12 * scale)
     # without the spider node: the thread nodes' share, l_t - dl/2
-    F_threads = node_forces(RFTDrag(scene), q, step)
+    F_threads = node_forces(RFTDrag(scene, {"include_spider": False}), q, step)
     np.testing.assert_allclose(F_threads.sum(axis=0), -coefficient * (0.05 - 0.05 / 16) * w,
                                rtol=0, atol=1e-12 * scale)
 
@@ -212,7 +212,7 @@ def test_rft_node_tangent_is_normalised_edge_sum():
     dt = 1e-2
     q_old = q.copy()
     scene.positions(q_old)[:] -= dt * v
-    F = full_force(RFTDrag(scene), q, StepContext(0.0, dt, q_old, 0 * q))[:9].reshape(3, 3)
+    F = full_force(RFTDrag(scene, {"include_spider": False}), q, StepContext(0.0, dt, q_old, 0 * q))[:9].reshape(3, 3)
     log = np.log(0.02 / 300e-9)  # this thread is 2 cm long
     par, perp = 2 * np.pi * MU / (log - 0.5), 4 * np.pi * MU / (log + 0.5)
     t1 = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)

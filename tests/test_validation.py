@@ -1,0 +1,134 @@
+"""The paper's validations against closed forms and an independent 1-D model.
+
+Every case here is one thread (or two) with N_t = 100 as in the paper.
+"""
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+
+from gossamer import case_from_dict
+from gossamer.plugins import build_registry
+from gossamer.simulation import Simulation
+
+MU, R_T, RHO, L_T, M_S, R_S, Q_S, G = 18.37e-6, 300e-9, 1200.0, 0.5, 1e-6, 1e-3, 3e-12, 9.81
+
+
+def eta_parallel(length=L_T):
+    return 2 * np.pi * MU / (np.log(length / R_T) - 0.5)
+
+
+def run(raw, out=None):
+    sim = Simulation(case_from_dict(raw), out, echo=False)
+    summary = sim.run()
+    assert summary["status"] == "finished", summary["message"]
+    return sim, summary
+
+
+def single(field, charge, distribution="tip", t_end=3.0, **time):
+    return {"threads": {"count": 1, "nodes": 100, "length": L_T},
+            "charge": {"total": charge, "distribution": distribution},
+            "air": {}, "field": field,
+            "time": {"t_end": t_end, **time}, "output": {"vtk": False, "progress": 0.0}}
+
+
+@pytest.mark.parametrize("distribution", ["tip", "uniform"])
+def test_single_vertical_thread_reaches_the_closed_form_terminal_velocity(distribution):
+    """Lift = weight + RFT parallel drag + Stokes drag (docs/validation.md):
+    v_t = ((Q_t + Q_s) E0 - (m_s + m_t) g) / (eta_par l_t + 6 pi mu r_s)."""
+    E0, Q = 1.0e4, 1.5e-9
+    sim, summary = run(single({"model": "uniform", "E0": E0}, Q, distribution))
+    m_t = RHO * np.pi * R_T ** 2 * L_T
+    v_t = ((Q + Q_S) * E0 - (M_S + m_t) * G) / (eta_parallel() * L_T + 6 * np.pi * MU * R_S)
+    assert summary["steady"]
+    # The discrete model drags each Voronoi length (summing to l_t) along the vertical tangent,
+    # so the balance is exact; what remains is the decay exp(-t/tau) of the transient
+    # (tau ~ 0.2 s, t_end = 3 s) and the steady band 1e-3. The issue asks for 0.5 %.
+    assert summary["terminal_velocity"] == pytest.approx(v_t, rel=2e-3)
+    tips = sim.scene.positions(sim.integrator.q)[sim.scene.tip_nodes]
+    assert np.max(np.hypot(tips[:, 0], tips[:, 1])) < 1e-9  # the thread stays vertical
+
+
+def rigid_thread(charges, heights, field, t_end, t_eval):
+    """1-D model: the thread as a rigid vertical line above the spider (independent of DER).
+
+    (m_s + m_t) dv/dt = sum_k q_k E(z + h_k) + Q_s E(z) - (m_s + m_t) g - c v,
+    c = eta_par l_t + 6 pi mu r_s.
+    """
+    mass = M_S + RHO * np.pi * R_T ** 2 * L_T
+    c = eta_parallel() * L_T + 6 * np.pi * MU * R_S
+
+    def rhs(t, y):
+        z, v = y
+        E_nodes, _ = field.value(z + heights)
+        E_spider, _ = field.value(np.array([z]))
+        lift = charges @ E_nodes + Q_S * E_spider[0]
+        return [v, (lift - mass * G - c * v) / mass]
+
+    sol = solve_ivp(rhs, (0, t_end), [0.0, 0.0], t_eval=t_eval, rtol=1e-10, atol=1e-14, method="LSODA")
+    return sol.y
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("distribution", ["tip", "uniform"])
+def test_morley_chamber_matches_the_rigid_thread_model_and_converges_in_dt(distribution):
+    """The chamber's z(t), v(t) against the rigid-thread ODE integrated to 1e-10.
+
+    A silk thread (Y = 20 GPa) stretches by W_s/EA = 1.7e-3 under the spider's weight, so it
+    starts with a sag the rigid model lacks (docs/validation.md); with Y = 2e12 Pa the sag is
+    100 times smaller and what remains is backward Euler's O(dt) error, measured here."""
+    registry = build_registry()
+    field = registry.fields["morley"]()
+    errors = []
+    for dt in (1e-3, 2.5e-4):  # fixed steps, so that dt alone changes
+        raw = single({"model": "morley"}, 1.373e-9, distribution, t_end=0.15, dt_initial=dt, dt_max=dt)
+        raw["threads"]["youngs_modulus"] = 2e12
+        sim, _ = run(raw)
+        track = np.asarray(sim.spider_track)
+        scene = sim.scene
+        nodes = np.arange(1, scene.n_nodes)
+        heights = scene.positions(scene.q0)[nodes, 2]
+        z_ref, v_ref = rigid_thread(scene.charge[nodes], heights, field, 0.15, track[:, 0])
+        errors.append((np.max(np.abs(track[:, 1] - z_ref)), np.max(np.abs(track[:, 2] - v_ref))))
+    (z_coarse, v_coarse), (z_fine, v_fine) = errors
+    # First order: 4x smaller steps give 4x smaller errors (measured 3.9x; accept > 3.3x).
+    assert z_coarse / z_fine > 3.3 and v_coarse / v_fine > 3.3
+    # Measured at dt = 0.25 ms: 1.5e-4 m/s (tip) and 2.6e-4 m/s (uniform), i.e. 0.2-0.3 %
+    # of the 8.5 cm/s steady speed, and 2e-5 m in z.
+    assert v_fine < 4e-4 and z_fine < 4e-5
+
+
+def test_gorham_threshold_follows_the_force_balance():
+    """Ballooning needs |Q E0| > m g: with E0 = -120 V/m that is 81.75 nC per mg of spider.
+
+    Threads reach 0.5 m where exp(-alpha z) = 1 - 1.5e-4: the threshold is the flat-field
+    force balance to that accuracy, so charges 3 % above and below it must rise and fall."""
+    for mass in (0.2e-6, 1.0e-6):
+        threshold = mass * G / 120.0
+        for factor, rises in ((1.03, True), (0.97, False)):
+            raw = single({"model": "gorham"}, -factor * threshold, t_end=1.0)
+            raw["spider"] = {"mass": mass, "charge": 0.0}
+            _, summary = run(raw)
+            assert (summary["final_velocity"][2] > 0) == rises, (mass, factor, summary["final_velocity"])
+
+
+def test_two_threads_spread_symmetrically_and_never_cross():
+    raw = {"threads": {"count": 2, "nodes": 40, "length": L_T},
+           "charge": {"total": 2.5e-9, "distribution": "tip"}, "air": {}, "field": {"model": "morley"},
+           "time": {"t_end": 0.4}, "output": {"vtk": False, "progress": 0.0}}
+    sim, summary = run(raw)
+    x = sim.scene.positions(sim.integrator.q)
+    a, b = sim.scene.tip_nodes
+    spider = x[0]
+    # Mirror symmetry about the vertical through the spider: the tips' horizontal offsets cancel.
+    offset_a, offset_b = x[a, :2] - spider[:2], x[b, :2] - spider[:2]
+    assert np.linalg.norm(offset_a + offset_b) < 1e-6 * np.linalg.norm(offset_a)
+    assert x[a, 2] == pytest.approx(x[b, 2], rel=1e-9)
+    # Coulomb repulsion pushed the tips far apart (they start 100 um apart).
+    assert np.linalg.norm(x[a] - x[b]) > 0.2 * L_T
+    assert summary["tip_spread"] > 0.1 and 5 < summary["cone_half_angle"] < 90
+    # The tips fly apart while the strings' lower parts are drawn together (the paper: "in close
+    # contact in the bottom region"): they come within ~11 um near the spider after ~8 ms, but
+    # never touch (2 r_t = 0.6 um) and, mirror-symmetric, never cross.
+    assert 2 * R_T < summary["min_thread_distance"] < 100e-6
+    assert summary["min_thread_distance_time"] < 0.05
