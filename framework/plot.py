@@ -204,9 +204,11 @@ def gorham_figure(rows, title=None):
     for row in finished(rows):
         m = number(value(row, "m_s", "spider.mass")) * 1e6          # mg
         q = abs(number(value(row, "Q_t", "charge.total"))) * 1e9     # nC
-        cells[(round(m, 12), round(q, 12))] = (terminal_velocity(row), is_steady(row), row)
+        if not (math.isnan(m) or math.isnan(q)):
+            cells[(round(m, 12), round(q, 12))] = (terminal_velocity(row), is_steady(row), row)
     if not cells:
-        raise CaseError("", "", "no finished case to draw the Gorham contour from", "run the campaign first")
+        raise CaseError("", "", "no finished case with a spider mass and a thread charge (columns m_s, Q_t "
+                        "or spider.mass, charge.total)", "run a campaign that varies spider.mass and charge.total")
     masses = sorted({k[0] for k in cells})
     charges = sorted({k[1] for k in cells})
     grid = np.full((len(masses), len(charges)), np.nan)
@@ -234,8 +236,10 @@ def gorham_figure(rows, title=None):
         slope = float((tm * tq).sum() / (tm * tm).sum())
         ax.plot(tm, tq, "wo", ms=3, mec="k", label=f"v_z = 0 here: {slope:.1f} nC/mg")
     ax.plot(m_line, PAPER["gorham_paper_nc_per_mg"] * m_line, "k:", lw=1.5, label="paper's simulations: 86 nC/mg")
-    ax.set_xlim(min(masses), max(masses))
-    ax.set_ylim(min(charges), max(charges))
+    if len(masses) > 1:
+        ax.set_xlim(min(masses), max(masses))
+    if len(charges) > 1:
+        ax.set_ylim(min(charges), max(charges))
     ax.set_xlabel("spider mass $m_s$ (mg)")
     ax.set_ylabel("thread charge $|Q_t|$ (nC)")
     ax.set_title(title or "Gorham's flat field: vertical velocity (hatched: falls)")

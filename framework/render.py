@@ -256,9 +256,23 @@ def fit_view(frames: list[Frame], direction, up, size, margin=1.08, pad=0.0) -> 
     return View(direction, up, margin * max(half, 1e-9), aspect)
 
 
-def draw(plotter, frame: Frame, style: Style, view: View, label: str) -> None:
-    """Put one frame on ``plotter``: tubes, spider, camera, labels, colour bar and scale bar."""
+def tip_ring(frame: Frame, n_threads: int):
+    """A closed line through the thread tips, ordered by angle about the spider (the cone's rim)."""
     pv = pyvista_off_screen()
+    x = np.asarray(frame.lines.points)
+    tips = x[np.arange(1, n_threads + 1) * (len(x) - 1) // n_threads]
+    offset = tips - tips.mean(axis=0)
+    order = np.argsort(np.arctan2(offset[:, 1], offset[:, 0]))
+    ring = tips[np.append(order, order[0])]
+    return pv.lines_from_points(ring)
+
+
+def draw(plotter, frame: Frame, style: Style, view: View, label: str, rim: int = 0) -> None:
+    """Put one frame on ``plotter``: tubes, spider, camera, labels, colour bar and scale bar;
+    with ``rim`` threads (3 or more), a faint line through their tips."""
+    pv = pyvista_off_screen()
+    if rim >= 3:
+        plotter.add_mesh(tip_ring(frame, rim), color="silver", line_width=1, name="rim")
     tubes = frame.lines.tube(radius=style.tube_radius, n_sides=16, capping=True)
     tubes.point_data["colour"] = scalar_values(Frame(frame.time, tubes, frame.spider), style.array)
     plotter.add_mesh(tubes, scalars="colour", clim=style.clim, cmap=style.cmap, name="threads",
@@ -281,10 +295,15 @@ def draw(plotter, frame: Frame, style: Style, view: View, label: str) -> None:
     start = centre - 0.90 * half_width * view.right - 0.90 * view.half_height * view.up
     plotter.add_mesh(pv.Line(start, start + bar * view.right), color="black", line_width=4, name="bar")
     plotter.add_point_labels([start + 0.5 * bar * view.right + 0.05 * view.half_height * view.up],
-                             [length_text(bar)], font_size=14, text_color="black", shape=None,
+                             [length_text(bar)], font_size=18, text_color="black", shape=None,
                              show_points=False, always_visible=True, name="bar_label", justification_horizontal="center")
-    plotter.add_text(label, position="upper_left", font_size=11, color="black", name="label")
-    plotter.add_text(style.note(), position="lower_right", font_size=9, color="black", name="note")
+    width, height = plotter.window_size
+    for text, at, name, top, right in ((label, (8, height - 6), "label", True, False),
+                                       (style.note(), (width - 8, 6), "note", False, True)):
+        actor = plotter.add_text(text, position=at, font_size=9, color="black", name=name)
+        prop = actor.GetTextProperty()  # fixed size, anchored at its corner
+        prop.SetVerticalJustification(2 if top else 0)
+        prop.SetJustification(2 if right else 0)
     plotter.reset_camera_clipping_range()
 
 
@@ -297,13 +316,13 @@ def new_plotter(size):
 
 
 def time_label(t: float, asked: float | None, t_last: float) -> str:
-    """"t = 0.0722 s", with a note when the frame is not at the time asked for."""
+    """"t = 0.0722 s", with a note when the frame shown is not at the time asked for (3 digits)."""
     text = f"t = {t:.3g} s"
     if asked is None or f"{asked:.3g}" == f"{t:.3g}":
         return text
     if asked > t_last:
-        return f"{text} (asked {asked:.3g} s:\nthe run ends at {t_last:.3g} s)"
-    return f"{text} (nearest frame\nto {asked:.3g} s)"
+        return f"{text} (the run ends before {asked:.3g} s)"
+    return f"{text} (nearest frame to {asked:.3g} s)"
 
 
 def nearest_frames(run: Run, times) -> list[int]:
@@ -369,7 +388,8 @@ def render_cone(run: Run, out: Path, array, tube_scale, size=CONE_SIZE) -> Path:
     style = make_style(run, [frame], array, tube_scale)
     view = cone_view(frame, size, style.spider_radius)
     plotter = new_plotter(size)
-    draw(plotter, frame, style, view, f"t = {t:.3g} s (last frame), 3D view\n{run.describe()}")
+    draw(plotter, frame, style, view, f"t = {t:.3g} s (last frame), 3D view\n{run.describe()}",
+         rim=run.case["threads"]["count"])
     image = screenshot(plotter)
     plotter.close()
     return save_png(image, out / "cone.png")
@@ -395,11 +415,16 @@ def find_ffmpeg() -> str | None:
         return None
 
 
-def encode_mp4(images: list[np.ndarray], path: Path, fps: float) -> None:
+def require_ffmpeg() -> str:
     ffmpeg = find_ffmpeg()
     if ffmpeg is None:
         raise RenderError("an MP4 animation needs ffmpeg, which is not installed. "
                           "Fix: apt-get install ffmpeg, or use --animation gif")
+    return ffmpeg
+
+
+def encode_mp4(images: list[np.ndarray], path: Path, fps: float) -> None:
+    ffmpeg = require_ffmpeg()
     h, w = images[0].shape[:2]
     command = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{w}x{h}",
                "-r", f"{fps:g}", "-i", "-", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-pix_fmt", "yuv420p",
@@ -419,6 +444,10 @@ def encode_gif(images: list[np.ndarray], path: Path, fps: float) -> None:
 def render_animation(run: Run, out: Path, array, tube_scale, kind="gif", fps=10.0, max_frames=200,
                      size=ANIMATION_SIZE) -> Path:
     """The whole run as a GIF or MP4: one picture per VTK frame (at most ``max_frames``)."""
+    if kind not in ("gif", "mp4"):
+        raise RenderError(f"unknown animation format '{kind}'. Fix: use gif or mp4")
+    if kind == "mp4":
+        require_ffmpeg()
     picks = animation_frames(run, max_frames)
     frames = [read_lines(run.frames[i][1], run.frames[i][0]) for i in picks]
     style = make_style(run, frames, array, tube_scale)
@@ -446,6 +475,8 @@ def render_run(run_dir, out_dir=None, times=None, array=DEFAULT_ARRAY, tube_scal
     tubes 0.4 % of the thread length thick); animation: "gif", "mp4" or None.
     """
     run = load_run(run_dir)
+    if animation == "mp4":
+        require_ffmpeg()  # before any picture is made
     out = Path(out_dir) if out_dir is not None else run.directory
     out.mkdir(parents=True, exist_ok=True)
     if times is None:

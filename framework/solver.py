@@ -134,19 +134,33 @@ class NewtonSolver:
         self.options = defaults
         with ScopedOptions(PETSc, self.options):
             self.snes.setFromOptions()
+        # With full Newton steps every residual is followed by a Jacobian at the same point
+        # (unless converged): evaluate both at once. Line searches with trial points do not.
+        self.fused = self.snes.getLineSearch().getType() == "basic"
+        self._cached = None
 
     def _function(self, snes, x, f):
         try:
-            q = self.assembler.full_state(x.getArray(readonly=True), self.q_old)
-            f.setArray(self.assembler.residual(q, self.step))
+            u = x.getArray(readonly=True)
+            q = self.assembler.full_state(u, self.q_old)
+            if self.fused:
+                residual, values = self.assembler.residual_and_jacobian(q, self.step)
+                self._cached = (u.copy(), values)
+            else:
+                residual = self.assembler.residual(q, self.step)
+            f.setArray(residual)
         except Exception as error:  # handed back to solve(); the NaN residual stops SNES
             self._error = self._error or error
             f.set(np.nan)
 
     def _jacobian(self, snes, x, J, P):
         try:
-            q = self.assembler.full_state(x.getArray(readonly=True), self.q_old)
-            _, values = self.assembler.residual_and_jacobian(q, self.step)
+            u = x.getArray(readonly=True)
+            if self._cached is not None and np.array_equal(self._cached[0], u):
+                values = self._cached[1]
+            else:
+                q = self.assembler.full_state(u, self.q_old)
+                _, values = self.assembler.residual_and_jacobian(q, self.step)
         except Exception as error:
             self._error = self._error or error
             values = np.full(self.assembler.n_values, np.nan)
@@ -173,7 +187,7 @@ class NewtonSolver:
 
     def solve(self, guess: np.ndarray, step) -> tuple[np.ndarray, SolveResult]:
         """Solve R(q) = 0 from ``guess`` (full DOF vector); returns the full solution."""
-        self.step, self.q_old, self._error = step, step.q_old, None
+        self.step, self.q_old, self._error, self._cached = step, step.q_old, None, None
         free = self.assembler.free
         self.x.setArray(guess[free] - step.q_old[free])
         with ScopedOptions(self.PETSc, self.options):

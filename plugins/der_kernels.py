@@ -51,7 +51,16 @@ def _dot(a, b):
 
 
 def _outer(a, b):
-    return np.einsum("ni,nj->nij", a, b)
+    return a[:, :, None] * b[:, None, :]
+
+
+def cross(a, b):
+    """Row-wise cross product of (n,3) arrays (np.cross without its axis handling)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def _skew(a):
@@ -73,7 +82,7 @@ def _sym(a):
 
 def _to_stencil(grad_y, hess_y):
     """Map derivatives in edge coordinates y to stencil DOFs q (y = T q)."""
-    return grad_y @ _T, np.einsum("ai,nab,bj->nij", _T, hess_y, _T)
+    return grad_y @ _T, _T.T @ hess_y @ _T
 
 
 def stretch(x0, x1, rest_length, EA):
@@ -118,11 +127,11 @@ def parallel_transport(u, t1, t2):
     u = np.asarray(u, dtype=float)
     t1 = np.asarray(t1, dtype=float)
     t2 = np.asarray(t2, dtype=float)
-    b = np.cross(t1, t2)
+    b = cross(t1, t2)
     denom = 1.0 + _dot(t1, t2)
     anti = denom < 1e-12
     safe = np.where(anti, 1.0, denom)
-    out = u + np.cross(b, u) + np.cross(b, np.cross(b, u)) / safe[:, None]
+    out = u + cross(b, u) + cross(b, cross(b, u)) / safe[:, None]
     if np.any(anti):
         p, _ = frames_from_tangents(t1[anti])
         ua = u[anti]
@@ -151,7 +160,7 @@ def reference_twist(a1_e, a1_f, te, tf, previous):
     a1_f = np.asarray(a1_f, dtype=float)
     tf = np.asarray(tf, dtype=float)
     p = parallel_transport(a1_e, te, tf)
-    angle = np.arctan2(_dot(np.cross(p, a1_f), tf), _dot(p, a1_f))
+    angle = np.arctan2(_dot(cross(p, a1_f), tf), _dot(p, a1_f))
     previous = np.asarray(previous, dtype=float)
     return angle + 2.0 * np.pi * np.round((previous - angle) / (2.0 * np.pi))
 
@@ -160,7 +169,7 @@ def curvature_binormal(te, tf):
     """Discrete curvature binormal kb = 2 te x tf / (1 + te.tf) (dimensionless)."""
     te = np.asarray(te, dtype=float)
     tf = np.asarray(tf, dtype=float)
-    return 2.0 * np.cross(te, tf) / (1.0 + _dot(te, tf))[:, None]
+    return 2.0 * cross(te, tf) / (1.0 + _dot(te, tf))[:, None]
 
 
 def _edge_geometry(x0, x1, x2):
@@ -172,7 +181,7 @@ def _edge_geometry(x0, x1, x2):
     te = e / ne[:, None]
     tf = f / nf[:, None]
     chi = 1.0 + _dot(te, tf)
-    kb = 2.0 * np.cross(te, tf) / chi[:, None]
+    kb = 2.0 * cross(te, tf) / chi[:, None]
     return te, tf, ne, nf, chi, kb
 
 
@@ -200,10 +209,10 @@ def bend(x0, x1, x2, m1e, m2e, m1f, m2f, kappa_bar, voronoi_length, EI):
     # Curvature gradients in edge coordinates y = [e, theta_e, f, theta_f].
     g1 = np.empty((n, 8))
     g2 = np.empty((n, 8))
-    g1[:, 0:3] = (-kappa1[:, None] * tt + np.cross(tf, d2t)) / ne[:, None]
-    g1[:, 4:7] = (-kappa1[:, None] * tt - np.cross(te, d2t)) / nf[:, None]
-    g2[:, 0:3] = (-kappa2[:, None] * tt - np.cross(tf, d1t)) / ne[:, None]
-    g2[:, 4:7] = (-kappa2[:, None] * tt + np.cross(te, d1t)) / nf[:, None]
+    g1[:, 0:3] = (-kappa1[:, None] * tt + cross(tf, d2t)) / ne[:, None]
+    g1[:, 4:7] = (-kappa1[:, None] * tt - cross(te, d2t)) / nf[:, None]
+    g2[:, 0:3] = (-kappa2[:, None] * tt - cross(tf, d1t)) / ne[:, None]
+    g2[:, 4:7] = (-kappa2[:, None] * tt + cross(te, d1t)) / nf[:, None]
     g1[:, 3] = -0.5 * _dot(kb, m1e)
     g1[:, 7] = -0.5 * _dot(kb, m1f)
     g2[:, 3] = -0.5 * _dot(kb, m2e)
@@ -222,10 +231,10 @@ def bend(x0, x1, x2, m1e, m2e, m1f, m2f, kappa_bar, voronoi_length, EI):
 
     h1 = np.zeros((n, 8, 8))
     h2 = np.zeros((n, 8, 8))
-    tf_d2t = np.cross(tf, d2t)
-    te_d2t = np.cross(te, d2t)
-    tf_d1t = np.cross(tf, d1t)
-    te_d1t = np.cross(te, d1t)
+    tf_d2t = cross(tf, d2t)
+    te_d2t = cross(te, d2t)
+    tf_d1t = cross(tf, d1t)
+    te_d1t = cross(te, d1t)
     # Same-edge blocks are symmetric: the antisymmetric part of d(grad)/dq is the
     # holonomy of time-parallel transport, which the frame dependence cancels.
     h1[:, 0:3, 0:3] = (
@@ -266,8 +275,8 @@ def bend(x0, x1, x2, m1e, m2e, m1f, m2f, kappa_bar, voronoi_length, EI):
     for h, m_e, m_f in ((h1, m1e, m1f), (h2, m2e, m2f)):
         for col, m in ((3, m_e), (7, m_f)):
             a = 0.5 * _dot(kb, m)[:, None] * tt
-            h[:, 0:3, col] = (a - np.cross(tf, m) / chi[:, None]) / ne[:, None]
-            h[:, 4:7, col] = (a + np.cross(te, m) / chi[:, None]) / nf[:, None]
+            h[:, 0:3, col] = (a - cross(tf, m) / chi[:, None]) / ne[:, None]
+            h[:, 4:7, col] = (a + cross(te, m) / chi[:, None]) / nf[:, None]
             h[:, col, 0:3] = h[:, 0:3, col]
             h[:, col, 4:7] = h[:, 4:7, col]
 
@@ -333,7 +342,7 @@ def frames_from_tangents(t):
     axis = _I3[np.argmin(np.abs(t), axis=-1)]
     a1 = axis - _dot(axis, t)[:, None] * t
     a1 /= np.linalg.norm(a1, axis=-1)[:, None]
-    return a1, np.cross(t, a1)
+    return a1, cross(t, a1)
 
 
 def transport_correction(grad, x0, x1, x2, te_ref, tf_ref):
@@ -352,8 +361,8 @@ def transport_correction(grad, x0, x1, x2, te_ref, tf_ref):
     ne = np.linalg.norm(e, axis=-1)
     nf = np.linalg.norm(f, axis=-1)
     te, tf = e / ne[:, None], f / nf[:, None]
-    ce = np.cross(te, te_ref) / (ne * (1.0 + _dot(te, te_ref)))[:, None]
-    cf = np.cross(tf, tf_ref) / (nf * (1.0 + _dot(tf, tf_ref)))[:, None]
+    ce = cross(te, te_ref) / (ne * (1.0 + _dot(te, te_ref)))[:, None]
+    cf = cross(tf, tf_ref) / (nf * (1.0 + _dot(tf, tf_ref)))[:, None]
     out = grad.copy()
     g_e, g_f = grad[:, 3:4], grad[:, 7:8]
     out[:, 0:3] -= g_e * ce

@@ -70,7 +70,7 @@ class ElasticRod(ForceTerm):
         a1 = der.parallel_transport(self.a1, self.tangent, t)
         a1 -= np.sum(a1 * t, axis=1, keepdims=True) * t
         a1 /= np.linalg.norm(a1, axis=1, keepdims=True)
-        a2 = np.cross(t, a1)
+        a2 = der.cross(t, a1)
         m1, m2 = der.material_frame(a1, a2, self.scene.thetas(q))
         ref_twist = der.reference_twist(a1[self.e_idx], a1[self.f_idx], t[self.e_idx], t[self.f_idx],
                                         self.ref_twist)

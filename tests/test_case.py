@@ -93,3 +93,12 @@ def test_every_schema_key_has_unit_doc_and_a_valid_default():
             assert key.unit and key.doc, (section, name)
     # The defaults themselves must pass validation with every section present.
     validate({section: {} for section in SCHEMA})
+
+
+def test_docs_case_reference_is_generated_from_the_code():
+    from pathlib import Path
+
+    from gossamer.reference import case_reference
+
+    docs = Path(__file__).parent.parent / "docs" / "cases.md"
+    assert docs.read_text() == case_reference(), "regenerate: python -m gossamer.reference > docs/cases.md"

@@ -1,0 +1,48 @@
+"""PETSc options: from the case, from the command line, and never leaking between cases."""
+
+import subprocess
+import sys
+
+from gossamer import case_from_dict
+from gossamer.simulation import Simulation
+from gossamer.solver import PREFIX, flatten_options, init_petsc
+
+SMALL = {"threads": {"count": 1, "nodes": 4, "length": 0.02}, "air": {},
+         "time": {"t_end": 0.01}, "output": {"progress": 0.0}}
+
+
+def test_nested_tables_flatten_to_petsc_option_names():
+    flat = flatten_options({"ksp": {"type": "gmres", "rtol": 1e-9}, "pc_type": "ilu",
+                            "snes": {"monitor": ""}, "-snes_view": True})
+    assert flat == {"ksp_type": "gmres", "ksp_rtol": "1e-09", "pc_type": "ilu",
+                    "snes_monitor": "", "snes_view": "true"}
+
+
+def test_case_options_reach_petsc_and_do_not_leak_into_the_next_case():
+    PETSc = init_petsc()
+    raw = {**SMALL, "solver": {"line_search": "bt", "petsc": {"ksp": {"type": "gmres"}, "pc_type": "ilu"}}}
+    first = Simulation(case_from_dict(raw), echo=False)
+    ksp = first.solver.snes.getKSP()
+    assert ksp.getType() == "gmres" and ksp.getPC().getType() == "ilu"
+    assert first.solver.snes.getLineSearch().getType() == "bt"
+    assert first.run()["status"] == "finished"
+    database = PETSc.Options()
+    assert not database.hasName(PREFIX + "ksp_type") and not database.hasName(PREFIX + "pc_type")
+    second = Simulation(case_from_dict(SMALL), echo=False)
+    ksp = second.solver.snes.getKSP()
+    assert ksp.getType() == "preonly" and ksp.getPC().getType() == "lu"
+    assert second.solver.snes.getLineSearch().getType() == "basic"
+
+
+def test_command_line_options_take_the_prefix_and_win(tmp_path):
+    case = tmp_path / "c.toml"
+    case.write_text('[threads]\ncount = 1\nnodes = 4\nlength = 0.02\n[air]\n[time]\nt_end = 0.002\n'
+                    '[solver.petsc]\nsnes_converged_reason = false\n')
+    result = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "--out",
+                             str(tmp_path / "run"), "-gossamer_snes_converged_reason"],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "solve converged due to" in result.stdout
+    bad = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "-snes_monitor"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and "-gossamer_" in bad.stderr
