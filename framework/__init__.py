@@ -1,32 +1,71 @@
 """Gossamer: ballooning spiders on charged silk threads.
 
-The public API for plugin authors and scripts:
+The public API, everything a plugin author or a script touches (reference:
+docs/writing-plugins.md). Names listed here keep their meaning between
+releases; the rest of the package is internal.
 
-- ``hookimpl``: marks a plugin's hook implementations;
-- ``ForceTerm``, ``FieldModel``, ``StepContext``: the contracts of force and field plugins;
-- ``Key``: declares a configuration key (type, default, unit, check);
-- ``Scene``: the rod network (DOF layout, masses, charges) a term is built from;
-- ``load_case``, ``case_from_dict``, ``Simulation``, ``run_case``: running cases;
-- ``gossamer.testing``: finite-difference checks for any force term.
+Hooks (``gossamer.hookspecs`` holds the specifications, their docstrings are
+the reference manual, ``gossamer plugins --verbose`` prints them):
+
+- ``hookimpl``: marks a plugin's hook implementations
+  (``gossamer_register_forces``, ``gossamer_register_fields``, ``gossamer_step_done``);
+- ``Registry``: what those hooks receive (``add_force``, ``add_field``);
+- ``plugin_manager``, ``build_registry``: the installed plugins (entry-point
+  group ``gossamer``), plus any registered by hand (``extra_plugins``).
+
+Contracts:
+
+- ``ForceTerm``: base class of force terms (stencils, forces, exact Jacobians);
+- ``StepContext``: what a term may read about the step (``q_old``, ``v_old``, ``dt``, times);
+- ``FieldModel``: base class of electric-field models E(z), dE/dz;
+- ``Key`` and its checks ``positive``, ``non_negative``, ``at_least``,
+  ``in_range``: a configuration key (type, default, unit, meaning, check).
+
+Scene and DOF layout (``Scene``, built by ``build_scene``):
+``node_dofs(nodes)`` (k, 3) position DOFs, ``twist_dofs(edges)`` twist DOFs,
+``positions(q)``, ``thetas(q)``, ``edge_nodes``, ``edge_thread``,
+``node_thread`` (-1 for the spider), ``thread_nodes(j)``, ``tip_nodes``,
+``bend_nodes``/``bend_edges``, ``voronoi_length``, ``rest_length``,
+``mass``, ``charge``, ``charged_nodes``, ``field_model``, ``fixed``, ``q0``.
+
+Errors: ``GossamerError`` and its kinds ``CaseError`` (a refused case),
+``PluginError`` (a plugin breaks its contract), ``RunFailure`` (a run stops).
+
+Running: ``load_case``, ``case_from_dict``, ``Case``, ``Simulation``,
+``run_case``, ``StepEvent`` (the last three import PETSc, on first use only).
+
+Testing (``gossamer.testing``): ``check_term`` (finite-difference Jacobian and
+Taylor-rate check on straight, bent and twisted states), ``fd_check``,
+``taylor_check``, ``jacobian_report``, ``random_state``, ``step_context``,
+``scene_for``, ``term_force``.
 """
 
-from .case import Case, Key, case_from_dict, load_case
+from .case import Case, Key, at_least, case_from_dict, in_range, load_case, non_negative, positive
 from .errors import CaseError, GossamerError, PluginError, RunFailure
 from .force_term import FieldModel, ForceTerm, StepContext
 from .hookspecs import hookimpl
+from .plugins import Registry, build_registry, plugin_manager
 from .scene import Scene, build_scene
 
 __all__ = [
-    "Case", "CaseError", "FieldModel", "ForceTerm", "GossamerError", "Key", "PluginError",
-    "RunFailure", "Scene", "Simulation", "StepContext", "build_scene", "case_from_dict",
-    "hookimpl", "load_case", "run_case",
+    "Case", "CaseError", "FieldModel", "ForceTerm", "GossamerError", "Key", "PluginError", "Registry",
+    "RunFailure", "Scene", "Simulation", "StepContext", "StepEvent", "at_least", "build_registry",
+    "build_scene", "case_from_dict", "hookimpl", "in_range", "load_case", "non_negative",
+    "plugin_manager", "positive", "run_case", "testing",
 ]
+
+_LAZY = {"Simulation": "simulation", "run_case": "simulation", "StepEvent": "simulation"}
 
 
 def __getattr__(name):
-    # Simulation pulls in PETSc; import it only when asked for.
-    if name in ("Simulation", "run_case"):
-        from . import simulation
+    # The simulation module brings the solver (PETSc on first use) and the VTK writer (meshio):
+    # import it only when asked for, so `import gossamer` stays light.
+    if name in _LAZY:
+        from importlib import import_module
 
-        return getattr(simulation, name)
-    raise AttributeError(name)
+        return getattr(import_module(f".{_LAZY[name]}", __name__), name)
+    if name == "testing":
+        from importlib import import_module
+
+        return import_module(".testing", __name__)
+    raise AttributeError(f"module 'gossamer' has no attribute '{name}'")

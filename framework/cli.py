@@ -23,7 +23,7 @@ def cmd_run(args) -> int:
     case = load_case(args.case, args.set or [])
     out = Path(args.out) if args.out else default_out_dir(args.case)
     simulation = Simulation(case, out, echo=not args.quiet)
-    summary = simulation.run()
+    summary = simulation.run(resume=args.resume)
     print(f"{summary['status']}: t={summary['t_end']:.6g} s in {summary['steps']} steps "
           f"({summary['rejected_steps']} rejected, {summary['newton_iterations']} Newton iterations), "
           f"wall {summary['wall_time']:.2f} s; spider z={summary['final_position'][2]:.6g} m, "
@@ -63,6 +63,8 @@ def add_run(sub):
                      help="override a case key (repeatable), value in TOML syntax")
     run.add_argument("--quiet", action="store_true", help="no progress lines")
     run.add_argument("--render", action="store_true", help="render pictures and an animation at the end")
+    run.add_argument("--resume", action="store_true",
+                     help="continue from the run directory's checkpoint (written at every output time)")
     run.set_defaults(func=cmd_run)
 
 

@@ -4,10 +4,10 @@
 directory:
 
 - ``snapshot_<t>s.png``: side views at chosen times; by default the paper's
-  unfolding figure (Fig. 5): 7.22e-3, 7.22e-2, 0.172, 0.422 s for uniform (or
+  unfolding figure: 7.22e-3, 7.22e-2, 0.172, 0.422 s for uniform (or
   Voronoi) charge, 2.02e-3, 2.22e-2, 0.122, 0.422 s for tip charge;
 - ``unfolding.png``: those snapshots side by side;
-- ``cone.png``: a 3D view of the last frame (the cone of the paper's Fig. 6);
+- ``cone.png``: a 3D view of the last frame (the cone of the paper's 2, 4 and 8 thread figure);
 - ``animation.gif`` (or ``.mp4``): every frame of the run (at most
   ``max_frames``, evenly chosen).
 
@@ -47,9 +47,11 @@ DEFAULT_ARRAY = "tension"
 SNAPSHOT_SIZE = (480, 720)    # px, portrait: the threads stand upright
 CONE_SIZE = (720, 720)
 ANIMATION_SIZE = (400, 600)
-BACKGROUND = (255, 255, 255)
 TUBE_FRACTION = 0.004         # default drawn tube radius / thread length
 SPIDER_OVER_TUBE = 3.0        # the spider is drawn at least this many tube radii wide
+# Where the threads go in a picture (fractions of width and height from the lower left): the
+# colour bar takes the right, the labels the top, the scale bar the bottom.
+MODEL_BOX = (0.03, 0.76, 0.11, 0.86)
 
 
 class RenderError(GossamerError):
@@ -191,11 +193,6 @@ def make_style(run: Run, frames: list[Frame], array: str, tube_scale: float | No
     tube = r_t * scale
     spider_scale = 1.0 if r_s >= SPIDER_OVER_TUBE * tube else nice(SPIDER_OVER_TUBE * tube / r_s, up=True)
     return Style(array, (lo, hi), tube, scale, r_s * spider_scale, spider_scale)
-
-
-# Where the threads go in a picture (fractions of width and height from the lower left): the
-# colour bar takes the right, the labels the top, the scale bar the bottom.
-MODEL_BOX = (0.03, 0.76, 0.11, 0.86)
 
 
 @dataclass
@@ -513,7 +510,7 @@ def cmd_render(args) -> int:
             out = Path(out) / run_dir.name
         render_run(run_dir, out, times=args.times, array=args.color_by, tube_scale=args.tube_scale,
                    animation=animation, fps=args.fps, max_frames=args.max_frames,
-                   snapshots=not args.no_snapshots, cone=True)
+                   snapshots=not args.no_snapshots, cone=not args.no_cone or len(runs) > 1)
     if len(runs) > 1:
         target = Path(args.out) if args.out else runs[0]
         dirs = [target / r.name for r in runs] if args.out else runs
@@ -552,4 +549,6 @@ def add_command(sub) -> None:
     p.add_argument("--fps", type=positive_float, default=10.0, help="animation frames per second")
     p.add_argument("--max-frames", type=int, default=200, help="most frames in the animation (default 200)")
     p.add_argument("--no-snapshots", action="store_true", help="skip the snapshots and their strip")
+    p.add_argument("--no-cone", action="store_true", help="skip the 3D view of the last frame "
+                                                         "(not with several runs: cones.png needs it)")
     p.set_defaults(func=cmd_render)

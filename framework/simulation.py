@@ -18,6 +18,7 @@ from .case import Case, suggest
 from .errors import CaseError, RunFailure
 from .force_term import StepContext
 from .io.files import write_atomic, write_json
+from .io.checkpoint import load_checkpoint, save_checkpoint
 from .io.history import HistoryWriter
 from .io.vtk import SeriesWriter
 from .observables import ShapeTracker, normalised_quantities, steady_state
@@ -145,67 +146,54 @@ class Simulation:
         out["force_imbalance"] = abs(sum(balance.values())) / self.scene.reference_force
         return out
 
-    def run(self) -> dict:
-        """March to t_end, writing output as it goes; returns the summary."""
+    def run(self, resume: bool = False) -> dict:
+        """March to t_end, writing output as it goes; returns the summary.
+
+        With ``resume``, a run directory's checkpoint (written at every frame) is
+        loaded and the run continues from it exactly as if never interrupted.
+        """
         case, scene, integ = self.case, self.scene, self.integrator
-        t_end = case["time"]["t_end"]
-        every = case["output"]["every"]
+        t_end, every = case["time"]["t_end"], case["output"]["every"]
         out = self.out_dir
+        p = Progress(scene, integ)
+        saved = self.load(p) if resume and out is not None else None
         series = history = None
         if out is not None:
             out.mkdir(parents=True, exist_ok=True)
-            write_atomic(out / "case.toml", case.to_toml())
-            history = HistoryWriter(out / "history.csv")
+            if saved is None:
+                write_atomic(out / "case.toml", case.to_toml())
+            history = HistoryWriter(out / "history.csv", append=saved is not None)
             if case["output"]["vtk"]:
                 series = SeriesWriter(out)
-        self.say(self.describe())
+                if saved is not None:
+                    series.restore(saved["frames"])
+        self.say(self.describe() + (f"\nresuming at t={integ.t:.6g} s" if saved else ""))
 
-        stats = dict(steps=0, rejected_steps=0, newton_iterations=0, linear_iterations=0,
-                     dt_min_used=np.inf, dt_max_used=0.0, largest_rejected_dt=0.0, last_residual=np.nan)
         wall0, cpu0 = clock.perf_counter(), clock.process_time()
-        next_frame = 0.0
-        status, message = "finished", ""
         last_progress = wall0
         progress_every = case["output"]["progress"]
-
-        dt_last = integ.dt
-        times, vz = [0.0], [0.0]
-        self.spider_track = [(0.0, float(integ.q[2]), 0.0)]  # (t, z, v_z) per accepted step
-        shape = ShapeTracker(scene)
-        shape.update(0.0, integ.q)
+        status, message = "finished", ""
 
         def frame():
-            series.write(scene, integ.q, integ.v, integ.t, self.frame_data(dt_last))
+            """A VTK frame (if asked for) and a checkpoint, every output.every seconds."""
+            if series is not None:
+                series.write(scene, integ.q, integ.v, integ.t, self.frame_data(p.dt_last))
+            while p.next_frame <= integ.t * (1 + 1e-9):
+                p.next_frame += every
+            self.save(p, series, wall0, cpu0)
 
-        if series is not None:
+        if out is not None and saved is None:
             frame()
-            next_frame = every
         try:
             while integ.t < t_end * (1.0 - 1e-12):
                 record, rejected = integ.advance(t_end - integ.t)
-                stats["steps"] += 1
-                stats["rejected_steps"] += len(rejected)
-                stats["newton_iterations"] += record.iterations + sum(r.iterations for r in rejected)
-                stats["linear_iterations"] += record.linear_iterations
-                stats["dt_min_used"] = min(stats["dt_min_used"], record.dt)
-                stats["dt_max_used"] = max(stats["dt_max_used"], record.dt)
-                stats["last_residual"] = record.residual
-                if rejected:
-                    stats["largest_rejected_dt"] = max(stats["largest_rejected_dt"],
-                                                       max(r.dt for r in rejected))
+                p.record(record, rejected)
                 x0, v0 = integ.q[:3], integ.v[:3]
-                dt_last = record.dt
-                times.append(integ.t)
-                vz.append(float(v0[2]))
-                self.spider_track.append((integ.t, float(x0[2]), float(v0[2])))
-                shape.update(integ.t, integ.q)
                 if history is not None:
                     history.write(integ.t, record.dt, x0, v0, record.iterations, record.linear_iterations,
                                   record.residual, len(rejected))
-                if series is not None and integ.t >= next_frame * (1 - 1e-9):
+                if out is not None and integ.t >= p.next_frame * (1 - 1e-9):
                     frame()
-                    while next_frame <= integ.t * (1 + 1e-9):
-                        next_frame += every
                 if self.observers:
                     self.manager.hook.gossamer_step_done(event=StepEvent(
                         integ.t, record.dt, record.iterations, integ.q, integ.v, scene))
@@ -220,8 +208,9 @@ class Simulation:
         finally:
             if history is not None:
                 history.close()
-        if series is not None and (not series.entries or series.entries[-1][0] < integ.t):
+        if out is not None and (series is None or not series.entries or series.entries[-1][0] < integ.t):
             frame()
+        self.spider_track = p.track
 
         summary = {
             "status": status,
@@ -231,24 +220,108 @@ class Simulation:
             "left_out": self.left_out,
             "t_end": integ.t,
             "t_end_requested": t_end,
-            **stats,
-            "wall_time": clock.perf_counter() - wall0,
-            "cpu_time": clock.process_time() - cpu0,
+            **p.stats,
+            "wall_time": p.wall_before + clock.perf_counter() - wall0,
+            "cpu_time": p.cpu_before + clock.process_time() - cpu0,
+            "resumed": saved is not None,
             "final_position": integ.q[:3].tolist(),
             "final_velocity": integ.v[:3].tolist(),
             "reference_force": scene.reference_force,
-            **self.observables(times, vz, dt_last, shape),
+            **self.observables([r[0] for r in p.track], [r[2] for r in p.track], p.dt_last, p.shape),
         }
-        if stats["steps"] == 0:
+        if p.stats["steps"] == 0:
             summary["dt_min_used"] = None
         if out is not None:
             write_json(out / "summary.json", summary)
         self.solver.destroy()
         return summary
 
+    def save(self, p: "Progress", series, wall0: float, cpu0: float) -> None:
+        """Checkpoint the state after the frame just written."""
+        integ = self.integrator
+        arrays = {"q": integ.q, "v": integ.v, "track": np.asarray(p.track)}
+        for term in self.terms:
+            arrays.update({f"term.{term.name}.{k}": v for k, v in term.state().items()})
+        meta = {"case_id": self.case.case_id, "t": integ.t, "dt": integ.dt,
+                "controller": dict(vars(integ.controller)), "stats": p.stats,
+                "next_frame": p.next_frame, "dt_last": p.dt_last,
+                "min_distance": p.shape.min_distance, "min_distance_time": p.shape.min_distance_time,
+                "frames": series.entries if series is not None else [],
+                "wall": p.wall_before + clock.perf_counter() - wall0,
+                "cpu": p.cpu_before + clock.process_time() - cpu0}
+        save_checkpoint(self.out_dir, arrays, meta)
 
-def run_case(case: Case, out_dir=None, echo=True, manager=None) -> dict:
-    return Simulation(case, out_dir, manager=manager, echo=echo).run()
+    def load(self, p: "Progress") -> dict | None:
+        """Restore the state of a checkpoint; trims history.csv to it. None if there is none."""
+        loaded = load_checkpoint(self.out_dir)
+        if loaded is None:
+            return None
+        arrays, meta = loaded
+        if meta["case_id"] != self.case.case_id:
+            raise CaseError(str(self.out_dir), "", f"holds a checkpoint of another case ({meta['case_id']}, "
+                            f"this one is {self.case.case_id})", "resume with the same case and overrides, "
+                            "or choose another --out")
+        integ = self.integrator
+        integ.t, integ.dt = meta["t"], meta["dt"]
+        integ.q, integ.v = arrays["q"].copy(), arrays["v"].copy()
+        vars(integ.controller).update(meta["controller"])
+        for term in self.terms:
+            prefix = f"term.{term.name}."
+            state = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}
+            if state:
+                term.restore({k: v.copy() for k, v in state.items()})
+        p.stats.update(meta["stats"])
+        p.stats["dt_min_used"] = np.inf if p.stats["dt_min_used"] is None else p.stats["dt_min_used"]
+        p.next_frame, p.dt_last = meta["next_frame"], meta["dt_last"]
+        p.track = [tuple(row) for row in arrays["track"]]
+        p.shape.min_distance = np.inf if meta["min_distance"] is None else meta["min_distance"]
+        p.shape.min_distance_time = meta["min_distance_time"]
+        p.wall_before, p.cpu_before = meta["wall"], meta["cpu"]
+        trim_history(self.out_dir / "history.csv", integ.t)
+        return meta
+
+
+class Progress:
+    """Counters and records of a run that a checkpoint must carry."""
+
+    def __init__(self, scene, integ):
+        self.integ = integ
+        self.stats = dict(steps=0, rejected_steps=0, newton_iterations=0, linear_iterations=0,
+                          dt_min_used=np.inf, dt_max_used=0.0, largest_rejected_dt=0.0, last_residual=np.nan)
+        self.track = [(0.0, float(integ.q[2]), 0.0)]  # (t, z, v_z) of the spider per accepted step
+        self.shape = ShapeTracker(scene)
+        self.shape.update(0.0, integ.q)
+        self.next_frame = 0.0
+        self.dt_last = integ.dt
+        self.wall_before = self.cpu_before = 0.0
+
+    def record(self, record, rejected) -> None:
+        s, integ = self.stats, self.integ
+        s["steps"] += 1
+        s["rejected_steps"] += len(rejected)
+        s["newton_iterations"] += record.iterations + sum(r.iterations for r in rejected)
+        s["linear_iterations"] += record.linear_iterations
+        s["dt_min_used"] = min(s["dt_min_used"], record.dt)
+        s["dt_max_used"] = max(s["dt_max_used"], record.dt)
+        s["last_residual"] = record.residual
+        if rejected:
+            s["largest_rejected_dt"] = max(s["largest_rejected_dt"], max(r.dt for r in rejected))
+        self.dt_last = record.dt
+        self.track.append((integ.t, float(integ.q[2]), float(integ.v[2])))
+        self.shape.update(integ.t, integ.q)
+
+
+def trim_history(path: Path, t: float) -> None:
+    """Drop the rows of history.csv written after time t (a run resumed from a checkpoint at t)."""
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    keep = lines[:1] + [line for line in lines[1:] if float(line.split(",", 1)[0]) <= t * (1 + 1e-12)]
+    write_atomic(path, "".join(keep))
+
+
+def run_case(case: Case, out_dir=None, echo=True, manager=None, resume=False) -> dict:
+    return Simulation(case, out_dir, manager=manager, echo=echo).run(resume=resume)
 
 
 def default_out_dir(case_path: str | Path) -> Path:

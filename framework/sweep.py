@@ -697,8 +697,9 @@ class Campaign:
     """Rank 0 of a sweep: resume, hand out cases, collect rows, report progress."""
 
     def __init__(self, plan: Plan, tasks: list[Task], out: Path, comm=None, retry_failed=False,
-                 dedicated_master=False, echo=True):
+                 dedicated_master=False, echo=True, stop_after: float | None = None):
         self.plan, self.tasks, self.out = plan, tasks, Path(out)
+        self.stop_after = stop_after
         self.comm = comm
         self.size = comm.Get_size() if comm is not None else 1
         self.master_works = self.size == 1 or not dedicated_master
@@ -711,6 +712,7 @@ class Campaign:
         self.workers = set(range(1, self.size))
         self.last_service = 0.0
         self.last_print = 0.0
+        self.where: list[str] = []
 
     # -- output ----------------------------------------------------------
     def say(self, text: str) -> None:
@@ -792,9 +794,13 @@ class Campaign:
         self.progress(f"{task.case_id} {status} in {record['wall_time']:.1f} s on rank {rank} "
                       f"[{label}]{why}\n       ")
 
+    def accepting(self) -> bool:
+        """False once --stop-after has passed: running cases end, no new one starts."""
+        return self.stop_after is None or time.perf_counter() - self.wall0 < self.stop_after
+
     # -- MPI ---------------------------------------------------------------
     def give(self, rank: int) -> None:
-        if self.pending:
+        if self.pending and self.accepting():
             task = self.pending.popleft()
             self.started(task, rank)
             self.comm.send(task, dest=rank, tag=TAG_TASK)
@@ -853,9 +859,9 @@ class Campaign:
                      f"({self.failed} failed), {len(self.pending)} to run on {how}"
                      + (f"; {self.plan.duplicates} duplicate combinations merged" if self.plan.duplicates else ""))
             self.log(f"session start: {len(self.pending)} to run, {self.skipped} skipped, {self.size} ranks")
-            while self.master_works and self.pending:
+            while self.master_works and self.pending and self.accepting():
                 self.service(force=True)
-                if not self.pending:
+                if not self.pending or not self.accepting():
                     break
                 task = self.pending.popleft()
                 self.started(task, 0)
@@ -869,18 +875,24 @@ class Campaign:
             wall = time.perf_counter() - self.wall0
             session = {"started_at": started_at, "wall_time": wall, "ranks": self.size,
                        "master_works": self.master_works, "ran": self.ran, "skipped": self.skipped,
-                       "finished": self.done, "failed": self.failed, "interrupted": interrupted}
+                       "finished": self.done, "failed": self.failed, "left": len(self.pending),
+                       "interrupted": interrupted, "where": self.where}
             if hasattr(self, "table"):
                 self.write_manifest(session)
-                self.log(f"session end: wall {wall:.1f} s, ran {self.ran}, "
-                         f"{'interrupted' if interrupted else 'complete'}")
+                state = "interrupted" if interrupted else (f"stopped, {len(self.pending)} left"
+                                                           if self.pending else "complete")
+                self.log(f"session end: wall {wall:.1f} s, ran {self.ran}, {state}")
             signal.signal(signal.SIGTERM, previous)
             fcntl.flock(lock, fcntl.LOCK_UN)
             lock.close()
-        self.say(f"campaign complete in {_hms(wall)} ({wall:.1f} s) on {self.size} rank(s): "
-                 f"{self.done} finished, {self.failed} failed, {self.ran} run now -> {out / 'results.csv'}")
+        if self.pending:
+            self.say(f"stopped after {_hms(wall)} (--stop-after): {len(self.pending)} cases left; "
+                     f"run the same command again to continue")
+        self.say(f"campaign {'complete' if not self.pending else 'session over'} in {_hms(wall)} ({wall:.1f} s) "
+                 f"on {self.size} rank(s): {self.done} finished, {self.failed} failed, {self.ran} run now "
+                 f"-> {out / 'results.csv'}")
         return {"cases": len(self.tasks), "finished": self.done, "failed": self.failed, "ran": self.ran,
-                "skipped": self.skipped, "wall_time": wall, "ranks": self.size}
+                "skipped": self.skipped, "left": len(self.pending), "wall_time": wall, "ranks": self.size}
 
     def write_manifest(self, session: dict | None) -> None:
         path = self.out / "sweep.json"
@@ -915,7 +927,7 @@ def worker(comm, out: Path) -> None:
 
 
 def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedicated_master=False,
-              echo=True, comm=None) -> dict:
+              echo=True, comm=None, stop_after: float | None = None) -> dict:
     """Run (or resume) a campaign on every rank of ``comm`` (COMM_WORLD by default).
 
     Returns the campaign statistics on rank 0 and ``{"worker": True}`` on the others.
@@ -947,7 +959,8 @@ def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedic
     if error is not None:
         raise error
     campaign = Campaign(plan, tasks, out, comm if comm.Get_size() > 1 else None, retry_failed,
-                        dedicated_master, echo)
+                        dedicated_master, echo, stop_after)
+    campaign.where = list(where)
     return campaign.run()
 
 
@@ -985,9 +998,11 @@ def cmd_sweep(args) -> int:
     if not args.out:
         raise CaseError("--out", "", "a sweep needs a campaign directory", "add --out DIR")
     stats = run_sweep(args.sweep, args.out, args.set or [], args.where or [], args.retry_failed,
-                      args.dedicated_master, echo=not args.quiet)
+                      args.dedicated_master, echo=not args.quiet, stop_after=args.stop_after)
     if stats.get("worker"):
         return 2 if stats.get("refused") else 0
+    if stats["left"]:
+        return 3
     return 0 if stats["failed"] == 0 else 1
 
 
@@ -1004,6 +1019,9 @@ def add_command(sub) -> None:
     p.add_argument("--retry-failed", action="store_true", help="run failed cases again instead of skipping them")
     p.add_argument("--dedicated-master", action="store_true",
                    help="under mpirun, rank 0 only coordinates (for many ranks) instead of computing too")
+    p.add_argument("--stop-after", type=float, metavar="SECONDS",
+                   help="start no new case after this wall time (end before a job's time limit; exit status 3 "
+                        "while cases are left)")
     p.add_argument("--list", action="store_true", help="list the cases and their state; run nothing")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=cmd_sweep)

@@ -1,4 +1,4 @@
-"""Finite-difference checks of force terms, public for plugin authors.
+"""Checks of force terms, public for plugin authors.
 
     from gossamer.testing import check_term
     check_term(MyTerm, case_dict)          # raises AssertionError with a report
@@ -8,7 +8,19 @@ direction d is compared with the central difference
 (F(q + h d) - F(q - h d)) / 2h (error O(h^2)), and the Taylor remainder
 |F(q + h d) - F(q) - h J d| must fall like h^2 (like h with a wrong Jacobian).
 Terms with internal state (reference frames) are first committed at q, so the
-check sees the state a Newton iteration at q would see.
+check sees the state a Newton iteration at q would see. Before any of that
+the term's contract is checked as the assembler checks it (stencils inside
+the DOFs, shapes of F and J, finite values), with the assembler's messages.
+
+Building blocks, for closed-form tests of a term:
+
+- ``scene_for(case_dict)``: the scene of a case (with its field model);
+- ``random_state(scene, kind, seed)``: a DOF vector, 'straight', 'bent' or 'twisted';
+- ``step_context(scene, q)``: a step with a nearby old state and a random old velocity;
+- ``term_force(term, q, step)``: a term's force as a full DOF vector;
+- ``fd_check`` and ``taylor_check``: the two halves of ``check_term`` at one state;
+- ``jacobian_report(term, q, step)``: the dense Jacobian against finite
+  differences, naming the worst entries (``x3.z``, ``theta5``) for debugging.
 """
 
 from __future__ import annotations
@@ -17,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .case import case_from_dict
+from .case import Case, case_from_dict
 from .force_term import ForceTerm, StepContext
 
 
@@ -42,6 +54,50 @@ def perturbed_states(scene, kind: str, seed: int = 0) -> np.ndarray:
     elif kind != "bent":
         raise ValueError(f"unknown state kind '{kind}'")
     return q
+
+
+def random_state(scene, kind: str = "bent", seed: int = 0) -> np.ndarray:
+    """A DOF vector of ``scene``: 'straight' (the start state), 'bent' or 'twisted'.
+
+    Bent: every thread displaced sideways by up to 0.15 l_t in a random plane,
+    plus noise of 5 % of an edge on each thread node (the spider stays put).
+    Twisted: bent, and twist angles uniform in [-0.6, 0.6] rad. Same seed,
+    same state. (Also available under its first name, ``perturbed_states``.)
+    """
+    return perturbed_states(scene, kind, seed)
+
+
+def scene_for(case: dict | Case | None = None, manager=None):
+    """The :class:`~gossamer.Scene` of a case (a dict as in a case file, or a Case), field model included.
+
+    ``manager`` is a plugin manager (default: the installed plugins); it
+    supplies the field models that ``[field] model`` may name.
+    """
+    from .plugins import build_registry, plugin_manager
+    from .scene import build_scene
+    from .simulation import build_field
+
+    case = case if isinstance(case, Case) else case_from_dict(case or {})
+    registry = build_registry(manager or plugin_manager())
+    return build_scene(case, build_field(case, registry))
+
+
+def term_force(term: ForceTerm, q, step, jacobian: bool = False):
+    """A term's force summed over its blocks as a full DOF vector (ndof,).
+
+    With ``jacobian`` also its dense Jacobian dF/dq (ndof, ndof), for small scenes.
+    """
+    ndof = term.scene.ndof
+    force = np.zeros(ndof)
+    jac = np.zeros((ndof, ndof)) if jacobian else None
+    results = term.evaluate(q, step, jacobian=jacobian and term.has_jacobian)
+    for idx, (F, J) in zip(term.stencils(), results):
+        idx = np.asarray(idx, dtype=np.int64)
+        force += np.bincount(idx.ravel(), weights=np.ravel(F), minlength=ndof)
+        if jacobian and J is not None:
+            w = idx.shape[1]
+            np.add.at(jac, (np.repeat(idx, w, axis=1).ravel(), np.tile(idx, (1, w)).ravel()), np.ravel(J))
+    return (force, jac) if jacobian else force
 
 
 def step_context(scene, q, dt=1e-3, seed=1) -> StepContext:
@@ -73,10 +129,25 @@ def direction(scene, rng) -> np.ndarray:
 EPS = np.finfo(float).eps
 
 
+def check_contract(term: ForceTerm, q, step) -> None:
+    """Refuse a term as a run would: stencils outside the DOFs, wrong shapes, NaN or Inf.
+
+    Raises the assembler's own :class:`~gossamer.PluginError` (stencils, shapes)
+    or :class:`~gossamer.RunFailure` (non-finite values), which name the term and the fix.
+    """
+    from .assembler import Assembler
+
+    assembler = Assembler(term.scene, [term])          # checks the stencils
+    for _, force, jac in assembler.evaluate_terms(q, step, jacobian=True):    # checks the shapes
+        if not (np.all(np.isfinite(force)) and (jac is None or np.all(np.isfinite(jac)))):
+            assembler.raise_non_finite(q, step)
+
+
 def check_blocks(term: ForceTerm, q, step, seed=2, h=1e-6, steps=(1e-3, 5e-4, 2.5e-4, 1.25e-4)):
     """One BlockReport per stencil block of ``term`` at state ``q``."""
     term.accept_step(q, step)
     term.begin_step(step.q_old, step)
+    check_contract(term, q, step)
     rng = np.random.default_rng(seed)
     d = direction(term.scene, rng)
     stencils = term.stencils()
@@ -113,20 +184,19 @@ def taylor_rate(steps, remainders, floors=None) -> float:
     return float(np.polyfit(np.log(np.asarray(steps)[keep]), np.log(r[keep]), 1)[0])
 
 
-def check_term(term_or_class, case: dict | None = None, states=("straight", "bent", "twisted"),
+def check_term(term_or_class, case: dict | Case | None = None, states=("straight", "bent", "twisted"),
                fd_rtol: float = 1e-5, min_rate: float = 1.8, config: dict | None = None, manager=None):
     """Check a term's Jacobian against finite differences on several states; raise on failure.
 
     ``term_or_class`` is a ForceTerm class (built on the case's scene with
-    ``config``) or a factory ``scene -> term``. Returns the reports.
+    ``config``, its ``[plugins.<name>]`` options) or a factory ``scene -> term``.
+    On each of ``states`` (see :func:`random_state`) the contract is checked
+    first (:func:`check_contract`: PluginError / RunFailure naming the term),
+    then every block must pass the finite-difference check (``fd_rtol``) and
+    the Taylor check (``min_rate``); an AssertionError lists the failing
+    blocks. Returns the (state, BlockReport) pairs.
     """
-    from .plugins import build_registry, plugin_manager
-    from .scene import build_scene
-    from .simulation import build_field
-
-    case = case_from_dict(case or {})
-    registry = build_registry(manager or plugin_manager())
-    scene = build_scene(case, build_field(case, registry))
+    scene = scene_for(case, manager=manager)
     reports = []
     for k, kind in enumerate(states):
         term = (term_or_class(scene, config or {}) if isinstance(term_or_class, type)
@@ -143,3 +213,86 @@ def check_term(term_or_class, case: dict | None = None, states=("straight", "ben
         name = reports[0][1].term if reports else "?"
         raise AssertionError(f"force term '{name}' fails the Jacobian check:\n  " + "\n  ".join(failures))
     return reports
+
+
+def _failures(reports, fd_rtol=None, min_rate=None):
+    out = []
+    for r in reports:
+        if r.scale <= 0:
+            continue
+        if fd_rtol is not None and r.fd_error > fd_rtol:
+            out.append(f"block {r.block}: FD error {r.fd_error:.2e} (limit {fd_rtol:g})")
+        if min_rate is not None and r.taylor_rate < min_rate:
+            out.append(f"block {r.block}: Taylor rate {r.taylor_rate:.2f} (limit {min_rate})")
+    return out
+
+
+def fd_check(term: ForceTerm, q, step, rtol: float = 1e-5, seed: int = 2, h: float = 1e-6):
+    """Finite-difference Jacobian check of ``term`` at one state; raise AssertionError on failure.
+
+    Per block, |J d - (F(q + h d) - F(q - h d))/2h| / |(F(q + h d) - F(q - h d))/2h|
+    must be below ``rtol`` (round-off of the difference, ~eps |F|/h, is
+    discounted). Returns the BlockReports.
+    """
+    reports = check_blocks(term, q, step, seed=seed, h=h)
+    failures = _failures(reports, fd_rtol=rtol)
+    if failures:
+        raise AssertionError(f"force term '{term.name}' fails the finite-difference check:\n  "
+                             + "\n  ".join(failures))
+    return reports
+
+
+def taylor_check(term: ForceTerm, q, step, min_rate: float = 1.8, seed: int = 2,
+                 steps=(1e-3, 5e-4, 2.5e-4, 1.25e-4)):
+    """Taylor-remainder check of ``term`` at one state; raise AssertionError on failure.
+
+    The remainder |F(q + s d) - F(q) - s J d| over the ``steps`` s (times an
+    edge length in positions, 0.1 rad in twists) must fall with slope
+    >= ``min_rate`` in log-log: 2 for an exact Jacobian, 1 for a wrong one.
+    A remainder at round-off level (a force linear in q) counts as passed.
+    Returns the BlockReports.
+    """
+    reports = check_blocks(term, q, step, seed=seed, steps=steps)
+    failures = _failures(reports, min_rate=min_rate)
+    if failures:
+        raise AssertionError(f"force term '{term.name}' fails the Taylor check:\n  " + "\n  ".join(failures))
+    return reports
+
+
+def dof_name(scene, dof: int) -> str:
+    """A readable name of a DOF: 'x0.z' (node 0, the spider), 'x7.y', 'theta3' (edge 3)."""
+    if dof < 3 * scene.n_nodes:
+        return f"x{dof // 3}.{'xyz'[dof % 3]}"
+    return f"theta{dof - 3 * scene.n_nodes}"
+
+
+def jacobian_report(term: ForceTerm, q, step, h: float = 1e-6, worst: int = 5) -> str:
+    """The term's dense Jacobian against central differences DOF by DOF, worst entries first.
+
+    For debugging a Jacobian that ``check_term`` refuses, on a small scene
+    (2 ndof evaluations). Each line names the entry as dF[row]/d[column],
+    e.g. ``dF[x3.z]/d[x4.x]: analytic 1.2e-06, finite difference 1.5e-06``.
+    """
+    term.accept_step(q, step)
+    term.begin_step(step.q_old, step)
+    _, jac = term_force(term, q, step, jacobian=True)
+    scene = term.scene
+    scale = np.where(scene.position_dof, scene.reference_length / scene.nodes_per_thread, 0.1)
+    fd = np.zeros_like(jac)
+    for j in np.flatnonzero(~scene.fixed):
+        dq = np.zeros(scene.ndof)
+        dq[j] = h * scale[j]
+        fd[:, j] = (term_force(term, q + dq, step) - term_force(term, q - dq, step)) / (2 * dq[j])
+    error = np.abs(jac - fd)
+    error[:, scene.fixed] = 0.0
+    norm = max(float(np.abs(fd).max()), np.finfo(float).tiny)
+    order = np.argsort(error, axis=None)[::-1][:worst]
+    lines = [f"force term '{term.name}': largest |J - J_fd| = {error.max():.3e} "
+             f"({error.max() / norm:.2e} of max |J_fd|)"]
+    for flat in order:
+        i, j = np.unravel_index(flat, error.shape)
+        if error[i, j] == 0.0:
+            break
+        lines.append(f"  dF[{dof_name(scene, i)}]/d[{dof_name(scene, j)}]: analytic {jac[i, j]:.6e}, "
+                     f"finite difference {fd[i, j]:.6e}")
+    return "\n".join(lines)

@@ -364,3 +364,18 @@ def test_interrupted_sweep_resumes_without_losing_or_repeating_cases(tmp_path):
             if line.split()[1] == "end" and line.split()[3] == "finished"]
     assert len(ends) == len(set(ends)), "a case ran twice to completion"
     assert set(ends) <= {r["case_id"] for r in rows} and len(ends) >= 12 - 1
+
+
+def test_stop_after_ends_the_session_and_the_next_one_continues(tmp_path):
+    path = write(tmp_path, SIX)
+    out = tmp_path / "out"
+    first = run_sweep(path, out, stop_after=0.0, echo=False)
+    assert first["ran"] == 0 and first["left"] == 6
+    assert read_results(out / "results.csv") == []
+    session = json.loads((out / "sweep.json").read_text())["sessions"][-1]
+    assert session["left"] == 6 and not session["interrupted"]
+    result = gossamer("sweep", str(path), "--out", str(out), "--where", "threads.count=1")
+    assert result.returncode == 0, result.stderr
+    rows = read_results(out / "results.csv")
+    assert len(rows) == 3 and {r["threads.count"] for r in rows} == {1}
+    assert [c["state"] for c in list_cases(path, out)].count("new") == 3
