@@ -13,7 +13,7 @@ PY := $(VENV)/bin/python
 SYSTEM_PACKAGES := build-essential pkg-config libopenblas-dev liblapack-dev \
                    libopenmpi-dev openmpi-bin
 # Only the tests need these: ParaView's pvbatch opens a run headless under Xvfb.
-TEST_SYSTEM_PACKAGES := paraview xvfb xauth
+TEST_SYSTEM_PACKAGES := paraview python3-paraview xvfb xauth
 # Build PETSc without Fortran, X or debugging, on both cores.
 export PETSC_CONFIGURE_OPTIONS ?= --with-fc=0 --with-x=0 --with-debugging=0 \
     --with-make-np=2

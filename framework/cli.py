@@ -36,22 +36,90 @@ def cmd_run(args) -> int:
 
 
 def cmd_plugins(args) -> int:
-    from .plugins import build_registry
+    """List force terms and field models; with --verbose also the hook reference and every key."""
+    import inspect
+    import textwrap
+    from importlib.metadata import entry_points
+
+    from . import hookspecs
+    from .plugins import GROUP, build_registry
 
     registry = build_registry()
+    verbose = getattr(args, "verbose", False)
 
     def keys(spec):
         return ", ".join(f"{k} [{s.unit}] = {s.default!r}" for k, s in spec.items()) or "(none)"
 
-    print("force terms:")
+    def doc(obj, indent):
+        text = inspect.getdoc(obj) or ""
+        return textwrap.indent(text, " " * indent) if text else ""
+
+    def key_table(spec, indent):
+        if not spec:
+            return [" " * indent + "(none)"]
+        rows = []
+        for name, key in spec.items():
+            kind = key.kind + (f" ({'/'.join(key.choices)})" if key.choices else "")
+            rows.append(" " * indent + f"{name}  {kind}, {key.unit}, default {key.default!r}: {key.doc}")
+        return rows
+
+    if not verbose:
+        print("force terms:")
+        for name, cls in sorted(registry.forces.items()):
+            auto = "" if cls.automatic else " (only via [plugins] extra)"
+            print(f"  {name:16s} {cls.description}{auto}")
+            print(f"  {'':16s} options: {keys(cls.options)}   from: {registry.origin['force:' + name]}")
+        print("field models:")
+        for name, cls in sorted(registry.fields.items()):
+            print(f"  {name:16s} {cls.description}")
+            print(f"  {'':16s} parameters: {keys(cls.parameters)}   from: {registry.origin['field:' + name]}")
+        print("(gossamer plugins --verbose: the hooks, and every key with its meaning)")
+        return 0
+
+    # Which installed distribution provides each entry point (plugin name).
+    dists = {}
+    for point in entry_points(group=GROUP):
+        dist = getattr(point, "dist", None)
+        dists[point.name] = f"{dist.name} {dist.version}" if dist is not None else "?"
+
+    def origin(kind, name, cls):
+        plugin = registry.origin[f"{kind}:{name}"]
+        where = f"plugin '{plugin}'"
+        if plugin in dists:
+            where += f", package {dists[plugin]}"
+        return f"{where}, class {cls.__module__}.{cls.__qualname__}"
+
+    print("HOOKS (gossamer.hookspecs; implement them with @gossamer.hookimpl)")
+    print(doc(hookspecs, 2))
+    for name, spec in inspect.getmembers(hookspecs, inspect.isfunction):
+        if name.startswith("gossamer_"):
+            print()
+            print(f"  {name}{inspect.signature(spec)}")
+            print(doc(spec, 6))
+    print()
+    print(f"FORCE TERMS ({len(registry.forces)}; a case configures one in [plugins.<name>])")
     for name, cls in sorted(registry.forces.items()):
-        auto = "" if cls.automatic else " (only via [plugins] extra)"
-        print(f"  {name:16s} {cls.description}{auto}")
-        print(f"  {'':16s} options: {keys(cls.options)}   from: {registry.origin['force:' + name]}")
-    print("field models:")
+        print()
+        print(f"  {name}: {cls.description}")
+        print(f"      from: {origin('force', name, cls)}")
+        chosen = ("automatically, unless the scene leaves it out or [plugins] disable names it"
+                  if cls.automatic else "only when a case names it in [plugins] extra")
+        print(f"      active: {chosen}")
+        print(f"      Jacobian: {'exact (has_jacobian = True)' if cls.has_jacobian else 'none (constant force)'}")
+        if cls.__doc__:
+            print(doc(cls, 6))
+        print(f"      options [plugins.{name}]:")
+        print("\n".join(key_table(cls.options, 8)))
+    print()
+    print(f"FIELD MODELS ({len(registry.fields)}; a case selects one with [field] model = \"<name>\")")
     for name, cls in sorted(registry.fields.items()):
-        print(f"  {name:16s} {cls.description}")
-        print(f"  {'':16s} parameters: {keys(cls.parameters)}   from: {registry.origin['field:' + name]}")
+        print()
+        print(f"  {name}: {cls.description}")
+        print(f"      from: {origin('field', name, cls)}")
+        if cls.__doc__:
+            print(doc(cls, 6))
+        print("      parameters (other keys of [field]):")
+        print("\n".join(key_table(cls.parameters, 8)))
     return 0
 
 
@@ -69,7 +137,12 @@ def add_run(sub):
 
 
 def add_plugins(sub):
-    plugins = sub.add_parser("plugins", help="list force terms and field models")
+    plugins = sub.add_parser("plugins", help="list force terms and field models",
+                             description="List the installed force terms and field models (entry-point "
+                                         "group 'gossamer') with their options.")
+    plugins.add_argument("--verbose", "-v", action="store_true",
+                         help="also print the hook reference (the hookspec docstrings), where each plugin "
+                              "comes from, and every configuration key with type, unit, default and meaning")
     plugins.set_defaults(func=cmd_plugins)
 
 

@@ -455,6 +455,7 @@ def load_sweep(path: str | Path, overrides: list[str] = (), registry=None) -> Pl
                             "write for example --set time.t_end=0.5")
         key, text = assignment.split("=", 1)
         fixed[key.strip()] = parse_value(text.strip())
+        derived_text.pop(key.strip(), None)  # the command line beats [sweep.derived] too
 
     def check(key, where):
         if key not in TARGETS:
@@ -1013,7 +1014,8 @@ def add_command(sub) -> None:
     p.add_argument("sweep", help="sweep file (TOML with a [sweep] table)")
     p.add_argument("--out", help="campaign directory (results.csv, cases/<id>/, campaign.log)")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
-                   help="override a case key of every case (repeatable; the sweep's parameters still win)")
+                   help="override a case key of every case (repeatable; beats [sweep.set] and [sweep.derived], "
+                        "not [sweep.parameters])")
     p.add_argument("--where", action="append", metavar="KEY=V1[,V2...]",
                    help="run only the cases whose parameter KEY has one of these values (repeatable)")
     p.add_argument("--retry-failed", action="store_true", help="run failed cases again instead of skipping them")

@@ -32,7 +32,8 @@ class Coulomb(ForceTerm):
         "coulomb_constant": Key("float", 8.9875517923e9, "N m^2/C^2",
                                 "Coulomb constant k_e (the paper rounds it to 9e9)", positive),
         "min_distance": Key("float", 0.0, "m",
-                            "stop the run when two charged nodes come closer than this", non_negative),
+                            "refuse states with two charged nodes closer than this (0: two thread radii, "
+                            "where the threads would touch)", non_negative),
     }
 
     @classmethod
@@ -46,6 +47,7 @@ class Coulomb(ForceTerm):
         self.pair = np.stack([nodes[a], nodes[b]], axis=1)          # (n_pairs, 2) with i < k
         self.qq = self.config["coulomb_constant"] * scene.charge[self.pair[:, 0]] * scene.charge[self.pair[:, 1]]
         self.dofs = np.concatenate([scene.node_dofs(self.pair[:, 0]), scene.node_dofs(self.pair[:, 1])], axis=1)
+        self.min_distance = self.config["min_distance"] or 2.0 * scene.case["threads"]["radius"]
 
     def stencils(self):
         return [self.dofs]
@@ -55,13 +57,13 @@ class Coulomb(ForceTerm):
         xi, xk = x[self.pair[:, 0]], x[self.pair[:, 1]]
         r = xi - xk
         dist = np.linalg.norm(r, axis=1)
-        too_close = (dist == 0.0) | (dist < self.config["min_distance"])
+        too_close = dist < self.min_distance
         if np.any(too_close):
             p = int(np.flatnonzero(too_close)[0])
             i, k = self.pair[p]
             raise RunFailure(
                 f"coulomb: charged nodes {i} at {xi[p].tolist()} m and {k} at {xk[p].tolist()} m are "
-                f"{dist[p]:.3g} m apart (min_distance {self.config['min_distance']:g} m) at "
+                f"{dist[p]:.3g} m apart (min_distance {self.min_distance:g} m) at "
                 f"t = {step.t_new:.6g} s. Fix: lower [plugins.coulomb] min_distance, or reduce dt/charges")
         inv3 = 1.0 / dist ** 3
         Fi = (self.qq * inv3)[:, None] * r

@@ -169,9 +169,12 @@ def test_coulomb_min_distance_and_coincident_nodes():
     with pytest.raises(RunFailure, match=rf"nodes {a} .* {b} .*t = 0\.26"):
         Coulomb(scene, {"min_distance": 1.0}).evaluate(q, step)
     Coulomb(scene, {"min_distance": 1e-3}).evaluate(q, step)  # 5 mm apart: fine
-    scene.positions(q)[b] = scene.positions(q)[a]
-    with pytest.raises(RunFailure, match="0 m apart"):
+    # Default: closer than two thread radii (the threads would touch) is refused.
+    scene.positions(q)[b] = scene.positions(q)[a] + [0.0, 1.5 * 300e-9, 0.0]
+    with pytest.raises(RunFailure, match=r"4.5e-07 m apart \(min_distance 6e-07 m\)"):
         Coulomb(scene).evaluate(q, step)
+    scene.positions(q)[b] = scene.positions(q)[a] + [0.0, 2.5 * 300e-9, 0.0]
+    Coulomb(scene).evaluate(q, step)
 
 
 def eta():

@@ -1,0 +1,212 @@
+"""Errors teach: a plugin that breaks its contract is refused with a message naming it and the fix.
+
+Each broken term below differs from a working one in one way, and each test
+checks the message a user would read: from the run (``Simulation`` /
+``summary.json``) and from ``gossamer.testing.check_term``, which applies the
+assembler's own checks before comparing derivatives. Messages are matched on
+their fixed parts, so rewording them is a conscious change of this file.
+"""
+
+from __future__ import annotations
+
+import re
+import types
+from importlib.metadata import EntryPoint
+
+import numpy as np
+import pytest
+
+import gossamer.plugins
+from gossamer import (CaseError, ForceTerm, Key, PluginError, RunFailure, Simulation, build_registry,
+                      case_from_dict, hookimpl, plugin_manager)
+from gossamer.testing import check_term
+
+CASE = {"threads": {"count": 1, "nodes": 4, "length": 0.05}, "time": {"t_end": 0.01}}
+NDOF = 3 * 5 + 4       # 5 nodes (spider + 4), 4 twist angles
+
+
+class NodeTerm(ForceTerm):
+    """A valid term: zero force on every node position, zero Jacobian; broken variants below."""
+
+    name = "node_term"
+    description = "test term"
+    automatic = False
+    options = {"scale": Key("float", 1.0, "-", "a test option")}
+
+    def __init__(self, scene, config=None):
+        super().__init__(scene, config)
+        self.dofs = scene.node_dofs(np.arange(scene.n_nodes))     # (5, 3)
+
+    def stencils(self):
+        return [self.dofs]
+
+    def evaluate(self, q, step, jacobian=True):
+        n = len(self.dofs)
+        return [(np.zeros((n, 3)), np.zeros((n, 3, 3)) if jacobian else None)]
+
+
+class OutsideStencil(NodeTerm):
+    name = "outside_stencil"
+
+    def stencils(self):
+        return [self.dofs + 3]           # the last node's DOFs run past the positions... and past ndof
+
+
+class NegativeStencil(NodeTerm):
+    name = "negative_stencil"
+
+    def stencils(self):
+        dofs = self.dofs.copy()
+        dofs[0, 0] = -1                  # "fixed" marker of the COO pattern: not the plugin's to use
+        return [dofs]
+
+
+class FlatStencil(NodeTerm):
+    name = "flat_stencil"
+
+    def stencils(self):
+        return [self.dofs.ravel()]       # 1-D: no stencil width
+
+
+class WrongJacobian(NodeTerm):
+    name = "wrong_jacobian"
+
+    def evaluate(self, q, step, jacobian=True):
+        n = len(self.dofs)
+        return [(np.zeros((n, 3)), np.zeros((n, 3, 2)) if jacobian else None)]
+
+
+class WrongForce(NodeTerm):
+    name = "wrong_force"
+
+    def evaluate(self, q, step, jacobian=True):
+        n = len(self.dofs)
+        return [(np.zeros(3 * n), np.zeros((n, 3, 3)) if jacobian else None)]
+
+
+class MissingBlock(NodeTerm):
+    name = "missing_block"
+
+    def stencils(self):
+        return [self.dofs, self.dofs[:1]]
+
+
+class NaNForce(NodeTerm):
+    name = "nan_force"
+
+    def evaluate(self, q, step, jacobian=True):
+        (F, J), = super().evaluate(q, step, jacobian)
+        F[3, 1] = np.nan                 # node 3, y
+        return [(F, J)]
+
+
+class InfJacobian(NodeTerm):
+    name = "inf_jacobian"
+
+    def evaluate(self, q, step, jacobian=True):
+        (F, J), = super().evaluate(q, step, jacobian)
+        if J is not None:
+            J[2, 0, 0] = np.inf
+        return [(F, J)]
+
+
+BROKEN = [OutsideStencil, NegativeStencil, FlatStencil, WrongJacobian, WrongForce, MissingBlock,
+          NaNForce, InfJacobian]
+
+
+@hookimpl
+def gossamer_register_forces(registry):
+    registry.add_force(NodeTerm)
+    for cls in BROKEN:
+        registry.add_force(cls)
+
+
+PLUGIN = types.SimpleNamespace(gossamer_register_forces=gossamer_register_forces)
+
+
+def simulation(name):
+    case = case_from_dict({**CASE, "plugins": {"extra": [name]}})
+    return Simulation(case, None, manager=plugin_manager(extra_plugins=[PLUGIN]), echo=False)
+
+
+def test_the_unbroken_term_runs_and_passes_the_check():
+    # The baseline the broken variants differ from: without it the tests below could pass for
+    # a reason that has nothing to do with the one defect each of them has.
+    summary = simulation("node_term").run()
+    assert summary["status"] == "finished" and "node_term" in summary["plugins"]
+    assert check_term(NodeTerm, CASE)
+
+
+# ---------------------------------------------------------------- stencils: refused before the run
+@pytest.mark.parametrize("cls, shape", [(OutsideStencil, "(5, 3)"), (NegativeStencil, "(5, 3)"),
+                                        (FlatStencil, "(15,)")])
+def test_stencil_outside_the_dofs_is_refused_before_anything_runs(cls, shape):
+    expected = (f"force term '{cls.name}': stencil block 0 must be a 2-D integer array of DOF indices "
+                f"in [0, {NDOF}); got shape {shape}. Fix: build stencils with scene.node_dofs() / "
+                f"scene.twist_dofs()")
+    with pytest.raises(PluginError) as error:
+        simulation(cls.name)
+    assert str(error.value) == expected
+    with pytest.raises(PluginError) as error:       # the check a plugin's own tests run says the same
+        check_term(cls, CASE, states=("bent",))
+    assert str(error.value) == expected
+
+
+# ---------------------------------------------------------------- shapes: the run stops, naming the term
+@pytest.mark.parametrize("cls, fragment", [
+    (WrongJacobian, "force term 'wrong_jacobian': block 0 returned a Jacobian of shape (5, 3, 2), "
+                    "expected (5, 3, 3). Fix: one (width x width) matrix per stencil, or has_jacobian = False"),
+    (WrongForce, "force term 'wrong_force': block 0 returned forces of shape (15,), expected (5, 3). "
+                 "Fix: one row per stencil"),
+    (MissingBlock, "force term 'missing_block': evaluate returned 1 blocks for 2 stencil blocks. "
+                   "Fix: one (F, dFdq) pair per block"),
+])
+def test_wrong_shapes_stop_the_run_with_the_terms_message(cls, fragment):
+    summary = simulation(cls.name).run()
+    assert summary["status"] == "failed"
+    assert fragment in summary["message"]
+    with pytest.raises(PluginError) as error:
+        check_term(cls, CASE, states=("bent",))
+    assert str(error.value) == fragment
+
+
+# ---------------------------------------------------------------- NaN / Inf: the run stops, naming term and stencil
+@pytest.mark.parametrize("cls, what, stencil", [(NaNForce, "force", "stencil 3: DOFs [9, 10, 11]"),
+                                                (InfJacobian, "Jacobian", "stencil 2: DOFs [6, 7, 8]")])
+def test_non_finite_values_stop_the_run_naming_the_term_and_the_stencil(cls, what, stencil):
+    pattern = (rf"force term '{cls.name}' returned a non-finite {what} at t=[-+.e0-9]+ s "
+               rf"\({re.escape(stencil)}\)\. Fix: check the term near coincident nodes or reduce dt_max")
+    summary = simulation(cls.name).run()
+    assert summary["status"] == "failed"
+    assert re.search(pattern, summary["message"]), summary["message"]
+    with pytest.raises(RunFailure) as error:
+        check_term(cls, CASE, states=("bent",))
+    assert re.fullmatch(pattern, str(error.value)), str(error.value)
+
+
+# ---------------------------------------------------------------- registration and configuration
+def test_a_plugin_that_fails_to_import_is_named_with_the_fix(monkeypatch):
+    broken = EntryPoint(name="broken_plugin", value="gossamer_no_such_module_xyz", group="gossamer")
+    monkeypatch.setattr(gossamer.plugins, "entry_points", lambda group: [broken])
+    with pytest.raises(PluginError, match=r"plugin 'broken_plugin' \(gossamer_no_such_module_xyz\) failed to "
+                                          r"import: ModuleNotFoundError: .*Fix: reinstall or uninstall"):
+        plugin_manager()
+
+
+def test_a_term_name_taken_by_another_plugin_is_refused():
+    class Impostor(NodeTerm):
+        name = "gravity"
+
+    impostor = types.SimpleNamespace(gossamer_register_forces=hookimpl(
+        lambda registry: registry.add_force(Impostor)))
+    with pytest.raises(PluginError, match=r"force 'gravity' is already registered by gravity; "
+                                          r"choose another name"):
+        build_registry(plugin_manager(extra_plugins=[impostor]))
+
+
+def test_a_misspelt_option_of_a_plugin_term_is_refused_with_a_suggestion():
+    case = case_from_dict({**CASE, "plugins": {"extra": ["node_term"], "node_term": {"scael": 2.0}}})
+    with pytest.raises(CaseError) as error:
+        Simulation(case, None, manager=plugin_manager(extra_plugins=[PLUGIN]), echo=False)
+    assert str(error.value) == ("<dict>: [plugins.node_term.scael] force term 'node_term' has no option "
+                                "'scael'. Fix: did you mean 'scale'?")
