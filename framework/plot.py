@@ -139,7 +139,13 @@ def normalised_figure(rows, kind: str, title: str | None = None):
         if kind == "lift":
             # Below F_l_bar = 1 the spider does not take off: the paper's v_bar is zero there.
             ys = [y if x > 1.0 else (0.0 if v <= 1e-3 else y) for x, y, v in zip(xs, ys, vt)]
-        line, = ax.plot(xs, ys, "-", lw=1, label=label)
+        if kind == "lift":  # no line across F_l_bar = 1, where the spider starts to fly
+            below = [(x, y) for x, y in zip(xs, ys) if x <= 1.0]
+            above = [(x, y) for x, y in zip(xs, ys) if x > 1.0]
+            line, = ax.plot([p[0] for p in above], [p[1] for p in above], "-", lw=1, label=label)
+            ax.plot([p[0] for p in below], [p[1] for p in below], "-", lw=1, color=line.get_color())
+        else:
+            line, = ax.plot(xs, ys, "-", lw=1, label=label)
         colour = line.get_color()
         ax.scatter([x for x, s in zip(xs, steady) if s is not False], [y for y, s in zip(ys, steady) if s is not False],
                    color=colour, s=18, zorder=3)
@@ -154,10 +160,8 @@ def normalised_figure(rows, kind: str, title: str | None = None):
                          "distribution": value(r, "distribution", "charge.distribution"),
                          "mu": value(r, "mu", "air.viscosity"), "Y": value(r, "Y", "threads.youngs_modulus"),
                          "tip_spread": value(r, "tip_spread"), "cone_half_angle": value(r, "cone_half_angle")})
-    for level, text in PAPER[kind]:
-        ax.axhline(level, color="0.5", ls=":", lw=1)
-        ax.annotate(text, (0.01, level), xycoords=("axes fraction", "data"), fontsize=7, color="0.35",
-                    va="bottom")
+    for (level, text), style in zip(PAPER[kind], (":", "--", "-.")):
+        ax.axhline(level, color="0.45", ls=style, lw=0.9, label=text)
     if kind == "lift":
         ax.axvline(1.0, color="0.6", ls="--", lw=1)
         axes[0][1].axvline(1.0, color="0.6", ls="--", lw=1)
@@ -170,8 +174,9 @@ def normalised_figure(rows, kind: str, title: str | None = None):
         ax.set_xscale("log")
     ax.set_xlabel(x_label)
     ax.set_ylabel(r"normalised terminal velocity $\bar v_t = \mu v_t n_t l_t / (Q_t E_0 - W_s)$")
-    ax.set_title(title or ("(a) " if panels == 2 else "") + f"$\\bar v_t$ against {x_name}"
-                 + "  (open: not steady at t_end)")
+    symbol = {"lift": r"$\bar F_l$", "viscous": r"$\bar F_v$", "stiffness": r"$\overline{YI}$"}[kind]
+    ax.set_title(title or ("(a) " if panels == 2 else "") + r"$\bar v_t$ against " + symbol
+                 + "  (open circles: not steady at t_end)", fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig, data

@@ -36,14 +36,7 @@ __all__ = [
 
 _I3 = np.eye(3)
 
-# Edge coordinates y = [e(3), theta_e, f(3), theta_f] as y = T q of the stencil DOFs.
-_T = np.zeros((8, 11))
-_T[0:3, 0:3] = -_I3
-_T[0:3, 4:7] = _I3
-_T[3, 3] = 1.0
-_T[4:7, 4:7] = -_I3
-_T[4:7, 8:11] = _I3
-_T[7, 7] = 1.0
+# Edge coordinates y = [e(3), theta_e, f(3), theta_f] of the stencil DOFs q: e = x1 - x0, f = x2 - x1.
 
 
 def _dot(a, b):
@@ -80,9 +73,16 @@ def _sym(a):
     return a + np.swapaxes(a, -1, -2)
 
 
+def _columns_to_stencil(a):
+    """a @ T for a (..., 8) array: e = x1 - x0 and f = x2 - x1 spread onto [x0, te, x1, tf, x2]."""
+    e, f = a[..., 0:3], a[..., 4:7]
+    return np.concatenate([-e, a[..., 3:4], e - f, a[..., 7:8], f], axis=-1)
+
+
 def _to_stencil(grad_y, hess_y):
-    """Map derivatives in edge coordinates y to stencil DOFs q (y = T q)."""
-    return grad_y @ _T, _T.T @ hess_y @ _T
+    """Map derivatives in edge coordinates y to stencil DOFs q (y = T q): T^T H T by slicing."""
+    right = _columns_to_stencil(hess_y)                                   # H T, (n, 8, 11)
+    return _columns_to_stencil(grad_y), np.swapaxes(_columns_to_stencil(np.swapaxes(right, 1, 2)), 1, 2)
 
 
 def stretch(x0, x1, rest_length, EA):

@@ -49,7 +49,7 @@ class OutsideStencil(NodeTerm):
     name = "outside_stencil"
 
     def stencils(self):
-        return [self.dofs + 3]           # the last node's DOFs run past the positions... and past ndof
+        return [self.scene.node_dofs(np.arange(self.scene.n_nodes) + 2)]   # node 6 of 5: DOFs 18..20
 
 
 class NegativeStencil(NodeTerm):
@@ -129,6 +129,22 @@ def simulation(name):
     return Simulation(case, None, manager=plugin_manager(extra_plugins=[PLUGIN]), echo=False)
 
 
+def failed_run(name):
+    """The message a failing run gives: summary.json's, or the PluginError's that ends the run.
+
+    Today a term's error inside the Newton solve rejects the step (retried down to dt_min, the
+    term's message ending up as the "cause" in summary.json); a wrong F shape also breaks the
+    force balance written after the failure, so that PluginError leaves run() (the command
+    line prints it and exits with 2). Both carry the term's own message, which is what counts.
+    """
+    try:
+        summary = simulation(name).run()
+    except PluginError as error:
+        return str(error)
+    assert summary["status"] == "failed"
+    return summary["message"]
+
+
 def test_the_unbroken_term_runs_and_passes_the_check():
     # The baseline the broken variants differ from: without it the tests below could pass for
     # a reason that has nothing to do with the one defect each of them has.
@@ -162,9 +178,7 @@ def test_stencil_outside_the_dofs_is_refused_before_anything_runs(cls, shape):
                    "Fix: one (F, dFdq) pair per block"),
 ])
 def test_wrong_shapes_stop_the_run_with_the_terms_message(cls, fragment):
-    summary = simulation(cls.name).run()
-    assert summary["status"] == "failed"
-    assert fragment in summary["message"]
+    assert fragment in failed_run(cls.name)
     with pytest.raises(PluginError) as error:
         check_term(cls, CASE, states=("bent",))
     assert str(error.value) == fragment
@@ -176,9 +190,8 @@ def test_wrong_shapes_stop_the_run_with_the_terms_message(cls, fragment):
 def test_non_finite_values_stop_the_run_naming_the_term_and_the_stencil(cls, what, stencil):
     pattern = (rf"force term '{cls.name}' returned a non-finite {what} at t=[-+.e0-9]+ s "
                rf"\({re.escape(stencil)}\)\. Fix: check the term near coincident nodes or reduce dt_max")
-    summary = simulation(cls.name).run()
-    assert summary["status"] == "failed"
-    assert re.search(pattern, summary["message"]), summary["message"]
+    message = failed_run(cls.name)
+    assert re.search(pattern, message), message
     with pytest.raises(RunFailure) as error:
         check_term(cls, CASE, states=("bent",))
     assert re.fullmatch(pattern, str(error.value)), str(error.value)
