@@ -25,7 +25,7 @@ class Block:
         self.width = stencils.shape[1]
         self.flat = stencils.ravel()
         self.offset = offset
-        self.size = stencils.shape[0] * self.width * self.width if term.has_jacobian else 0
+        self.size = stencils.shape[0] * self.width * self.width if term.block_has_jacobian(index) else 0
 
 
 class Assembler:

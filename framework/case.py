@@ -31,6 +31,7 @@ class Key:
     doc: str
     check: Callable[[Any], str | None] | None = None
     choices: tuple[str, ...] = ()
+    plausible: tuple[float, float] | None = None  # |value| outside it is a unit slip, not physics
 
 
 def positive(value):
@@ -60,38 +61,43 @@ def unit_vector(value):
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "spider": {
-        "mass": Key("float", 1.0e-6, "kg", "spider body mass m_s", positive),
-        "radius": Key("float", 1.0e-3, "m", "radius r_s of the spherical body (Stokes drag)", positive),
-        "charge": Key("float", 3.0e-12, "C", "signed body charge Q_s (lift; Coulomb only if switched in)"),
+        "mass": Key("float", 1.0e-6, "kg", "spider body mass m_s", positive, plausible=(1e-9, 1e-2)),
+        "radius": Key("float", 1.0e-3, "m", "radius r_s of the spherical body (Stokes drag)", positive,
+                      plausible=(1e-6, 0.1)),
+        "charge": Key("float", 3.0e-12, "C", "signed body charge Q_s (lift; Coulomb only if switched in)",
+                      plausible=(0.0, 1e-5)),
         "position": Key("vector", [0.0, 0.0, 0.0], "m", "initial position of the spider node"),
     },
     "threads": {
         "count": Key("int", 2, "-", "number of threads n_t", at_least(1)),
-        "length": Key("float", 0.5, "m", "length l_t of each thread", positive),
+        "length": Key("float", 0.5, "m", "length l_t of each thread", positive, plausible=(1e-4, 1e4)),
         "nodes": Key("int", 100, "-", "nodes per thread N_t (= edges per thread)", at_least(2)),
-        "radius": Key("float", 300e-9, "m", "cross-section radius r_t", positive),
-        "density": Key("float", 1200.0, "kg/m^3", "silk density rho_t", positive),
-        "youngs_modulus": Key("float", 20e9, "Pa", "Young's modulus Y", positive),
+        "radius": Key("float", 300e-9, "m", "cross-section radius r_t", positive, plausible=(1e-9, 1e-2)),
+        "density": Key("float", 1200.0, "kg/m^3", "silk density rho_t", positive, plausible=(10.0, 1e5)),
+        "youngs_modulus": Key("float", 20e9, "Pa", "Young's modulus Y", positive, plausible=(1e4, 1e14)),
         "poisson_ratio": Key("float", 0.5, "-", "Poisson ratio, gives G = Y/(2(1+nu))", in_range(-0.99, 0.5)),
         "shear_modulus": Key("float", 0.0, "Pa", "shear modulus G; 0 means from Y and the Poisson ratio", non_negative),
         "spacing": Key("float", 100e-6, "m", "initial distance between neighbouring threads", positive),
         "direction": Key("vector", [0.0, 0.0, 1.0], "-", "initial direction of the straight threads", unit_vector),
     },
     "charge": {
-        "total": Key("float", 2.5e-9, "C", "signed charge Q_t of all threads together, split equally"),
+        "total": Key("float", 2.5e-9, "C", "signed charge Q_t of all threads together, split equally",
+                     plausible=(0.0, 1e-4)),
         "distribution": Key("str", "tip", "-", "where a thread's charge sits", None,
                             ("tip", "uniform", "voronoi")),
         "spider_in_coulomb": Key("bool", False, "-", "let the spider charge Q_s take part in Coulomb repulsion"),
     },
     "air": {
-        "viscosity": Key("float", 18.37e-6, "Pa s", "dynamic viscosity mu of air", positive),
+        "viscosity": Key("float", 18.37e-6, "Pa s", "dynamic viscosity mu of air", positive,
+                         plausible=(1e-10, 1.0)),
         "velocity": Key("vector", [0.0, 0.0, 0.0], "m/s", "uniform background air velocity (wind, updraft)"),
     },
     "field": {
         "model": Key("str", "morley", "-", "registered field model (see `gossamer plugins`)"),
     },
     "gravity": {
-        "g": Key("float", 9.81, "m/s^2", "gravitational acceleration, pointing along -z", non_negative),
+        "g": Key("float", 9.81, "m/s^2", "gravitational acceleration, pointing along -z", non_negative,
+                 plausible=(0.0, 1e3)),
     },
     "time": {
         "t_end": Key("float", 1.0, "s", "simulated time", positive),
@@ -232,6 +238,10 @@ def coerce(source: str, where: str, spec: Key, value: Any) -> Any:
     problem = spec.check(value) if spec.check else None
     if problem:
         raise CaseError(source, where, f"{value!r} {problem}", f"give a value that {problem[5:]}")
+    if spec.plausible and value != 0.0 and not spec.plausible[0] <= abs(value) <= spec.plausible[1]:
+        low, high = spec.plausible
+        raise CaseError(source, where, f"{value!r} {spec.unit} is implausible (|value| expected between "
+                        f"{low:g} and {high:g} {spec.unit})", f"check the unit: values are SI ({spec.unit})")
     return value
 
 

@@ -148,7 +148,7 @@ def add_plugins(sub):
 
 SUBCOMMANDS = [add_run, add_plugins]
 # Sub-commands that live in their own module gossamer.<name>, each with add_command(subparsers).
-COMMAND_MODULES = ["render", "sweep", "plot"]
+COMMAND_MODULES = ["render", "sweep", "plot", "convergence"]
 
 
 def parser() -> argparse.ArgumentParser:
@@ -163,8 +163,15 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    args, petsc_args = parser().parse_known_args(argv)
-    unknown = [a for a in petsc_args if not a.startswith("-gossamer_")]
+    args, rest = parser().parse_known_args(argv)
+    # PETSc options: -gossamer_<name> [value]; a value is a word that does not start with '-'.
+    petsc_args, unknown = [], []
+    for i, word in enumerate(rest):
+        if word.startswith("-gossamer_") or (petsc_args and i > 0 and rest[i - 1].startswith("-gossamer_")
+                                              and not word.startswith("-")):
+            petsc_args.append(word)
+        else:
+            unknown.append(word)
     if unknown:
         print(f"gossamer: unknown arguments {' '.join(unknown)} (PETSc options take the prefix "
               f"-gossamer_, e.g. -gossamer_snes_monitor)", file=sys.stderr)

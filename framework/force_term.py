@@ -78,6 +78,10 @@ class ForceTerm:
         """Global DOF indices, one int array (n_stencils, width) per block; asked once."""
         raise NotImplementedError
 
+    def block_has_jacobian(self, index: int) -> bool:
+        """Whether stencil block ``index`` contributes to the Jacobian (default: has_jacobian)."""
+        return self.has_jacobian
+
     def begin_step(self, q_old: np.ndarray, step: StepContext) -> None:
         """Called once before the Newton solve of a step (e.g. store old frames)."""
 

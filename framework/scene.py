@@ -60,11 +60,16 @@ class Scene:
     def node_dofs(self, nodes) -> np.ndarray:
         """DOF indices (k, 3) of the positions of ``nodes``."""
         nodes = np.asarray(nodes, dtype=np.int64)
+        if nodes.size and (nodes.min() < 0 or nodes.max() >= self.n_nodes):
+            raise IndexError(f"node indices must lie in [0, {self.n_nodes}); got {nodes.min()}..{nodes.max()}")
         return 3 * nodes[..., None] + np.arange(3)
 
     def twist_dofs(self, edges) -> np.ndarray:
         """DOF indices of the twist angles of ``edges``."""
-        return 3 * self.n_nodes + np.asarray(edges, dtype=np.int64)
+        edges = np.asarray(edges, dtype=np.int64)
+        if edges.size and (edges.min() < 0 or edges.max() >= self.n_edges):
+            raise IndexError(f"edge indices must lie in [0, {self.n_edges}); got {edges.min()}..{edges.max()}")
+        return 3 * self.n_nodes + edges
 
     def positions(self, q: np.ndarray) -> np.ndarray:
         """View (n_nodes, 3) of the node positions in ``q``."""

@@ -15,7 +15,7 @@ import numpy as np
 
 from .assembler import Assembler
 from .case import Case, suggest
-from .errors import CaseError, RunFailure
+from .errors import CaseError, PluginError, RunFailure
 from .force_term import StepContext
 from .io.files import write_atomic, write_json
 from .io.checkpoint import load_checkpoint, save_checkpoint
@@ -119,7 +119,10 @@ class Simulation:
 
     def frame_data(self, dt: float):
         """Per-node force of each active term at the current state, for the VTK frames."""
-        forces = self.assembler.term_forces(self.integrator.q, self.current_context(dt))
+        try:
+            forces = self.assembler.term_forces(self.integrator.q, self.current_context(dt))
+        except (PluginError, RunFailure):  # a term refuses this state: the frame keeps the geometry
+            return {}
         n3 = 3 * self.scene.n_nodes
         return {f"force_{name}": f[:n3].reshape(-1, 3) for name, f in forces.items()}
 
@@ -141,9 +144,19 @@ class Simulation:
         out["v_bar"] = out["terminal_velocity"] / v_char if v_char and out["terminal_velocity"] is not None else None
         out.update(norm)
         out.update(shape.cone(self.integrator.q))
-        balance = self.force_balance(dt_last)
+        out["warnings"] = []
+        touching = 2.0 * case["threads"]["radius"]
+        if out["min_thread_distance"] is not None and out["min_thread_distance"] < touching:
+            out["warnings"].append(
+                f"nodes of two threads came {out['min_thread_distance']:.3g} m apart at "
+                f"t={out['min_thread_distance_time']:.6g} s, closer than two thread radii ({touching:g} m): "
+                f"the threads touched (the model has no contact)")
+        try:
+            balance = self.force_balance(dt_last)
+        except (PluginError, RunFailure):  # the run already failed on this term; keep the summary
+            balance = None
         out["force_balance"] = balance
-        out["force_imbalance"] = abs(sum(balance.values())) / self.scene.reference_force
+        out["force_imbalance"] = abs(sum(balance.values())) / self.scene.reference_force if balance else None
         return out
 
     def run(self, resume: bool = False) -> dict:
@@ -202,7 +215,7 @@ class Simulation:
                     last_progress = now
                     self.say(f"t={integ.t:.5g}/{t_end:g} s  dt={record.dt:.3g} s  newton={record.iterations}"
                              f"  z={x0[2]:.5g} m  vz={v0[2]:.4g} m/s")
-        except (StepFailure, RunFailure) as error:
+        except (StepFailure, RunFailure, PluginError) as error:
             status, message = "failed", str(error)
             self.say(f"run failed: {message}")
         finally:
@@ -231,6 +244,8 @@ class Simulation:
         }
         if p.stats["steps"] == 0:
             summary["dt_min_used"] = None
+        for warning in summary["warnings"]:
+            self.say(f"warning: {warning}")
         if out is not None:
             write_json(out / "summary.json", summary)
         self.solver.destroy()

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import CaseError
+
 
 def init_petsc(argv=None):
     """Initialise petsc4py once with the given PETSc options (the CLI passes its -gossamer_ ones)."""
@@ -41,7 +43,11 @@ PREFIX = "gossamer_"
 
 
 def flatten_options(table: dict, parent: str = "") -> dict[str, str]:
-    """``{"ksp": {"type": "preonly"}}`` -> ``{"ksp_type": "preonly"}`` (PETSc option names)."""
+    """``{"ksp": {"type": "preonly"}}`` -> ``{"ksp_type": "preonly"}`` (PETSc option names).
+
+    ``true`` sets a flag (``-snes_monitor``), ``false`` leaves the option out:
+    PETSc's monitor and viewer options refuse the words true and false.
+    """
     flat = {}
     for key, value in table.items():
         name = f"{parent}_{key}" if parent else str(key)
@@ -49,7 +55,8 @@ def flatten_options(table: dict, parent: str = "") -> dict[str, str]:
         if isinstance(value, dict):
             flat.update(flatten_options(value, name))
         elif isinstance(value, bool):
-            flat[name] = "true" if value else "false"
+            if value:
+                flat[name] = ""
         elif value is None or value == "":
             flat[name] = ""
         else:
@@ -132,8 +139,13 @@ class NewtonSolver:
         }
         defaults.update(flatten_options(solver_config.get("petsc", {})))
         self.options = defaults
-        with ScopedOptions(PETSc, self.options):
-            self.snes.setFromOptions()
+        try:
+            with ScopedOptions(PETSc, self.options):
+                self.snes.setFromOptions()
+        except PETSc.Error as error:
+            raise CaseError(assembler.scene.case_source, "solver.petsc",
+                            f"PETSc refused the solver options (PETSc error {error.ierr})",
+                            "check the option names and values (gossamer run CASE -gossamer_help lists them)") from None
         # With full Newton steps every residual is followed by a Jacobian at the same point
         # (unless converged): evaluate both at once. Line searches with trial points do not.
         self.fused = self.snes.getLineSearch().getType() == "basic"
@@ -179,7 +191,7 @@ class NewtonSolver:
             return Reason.CONVERGED_FNORM_ABS
         if it > 0:
             update = snes.getSolutionUpdate().norm(self.PETSc.NormType.INFINITY)
-            if update <= self.stol:
+            if update <= self.stol_now:
                 return Reason.CONVERGED_SNORM_RELATIVE
         if it >= self.max_iterations:
             return Reason.DIVERGED_MAX_IT
@@ -188,6 +200,9 @@ class NewtonSolver:
     def solve(self, guess: np.ndarray, step) -> tuple[np.ndarray, SolveResult]:
         """Solve R(q) = 0 from ``guess`` (full DOF vector); returns the full solution."""
         self.step, self.q_old, self._error, self._cached = step, step.q_old, None, None
+        # Relative to the larger of the thread length and the distance flown: round-off grows with |x|.
+        positions = step.q_old[self.assembler.scene.position_dof]
+        self.stol_now = self.stol * max(1.0, np.abs(positions).max() / self.assembler.scene.reference_length)
         free = self.assembler.free
         self.x.setArray(guess[free] - step.q_old[free])
         with ScopedOptions(self.PETSc, self.options):

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import PluginError
 from .force_term import StepContext
 
 
@@ -107,6 +108,8 @@ class Integrator:
             q_new, record, step = self.attempt(dt)
             if record.accepted:
                 break
+            if isinstance(self.last_error, PluginError):
+                raise self.last_error  # a broken contract does not heal with a smaller dt
             rejected.append(record)
             self.dt = self.controller.rejected(dt)
             if self.dt < self.dt_min:

@@ -55,7 +55,7 @@ import sys
 import time
 import traceback
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -607,6 +607,10 @@ def read_json(path: Path) -> dict | None:
         return None
 
 
+class CampaignAbort(BaseException):
+    """The campaign itself broke (not the case rank 0 was running): not to be caught as a case failure."""
+
+
 class _Service:
     """Observer that lets rank 0 answer the other ranks between the steps of its own case."""
 
@@ -615,7 +619,11 @@ class _Service:
 
     @hookimpl
     def gossamer_step_done(self, event):
-        self.callback()
+        try:
+            self.callback()
+        except Exception as error:
+            raise CampaignAbort(f"rank 0 could not serve the other ranks: {type(error).__name__}: {error}") \
+                from error
 
 
 def now_iso() -> str:
@@ -711,6 +719,7 @@ class Campaign:
         self.done = self.failed = self.skipped = self.ran = 0
         self.walls: list[tuple[float, float]] = []  # (cost, wall) of the cases run now
         self.workers = set(range(1, self.size))
+        self.ready: set[int] = set()
         self.last_service = 0.0
         self.last_print = 0.0
         self.where: list[str] = []
@@ -825,6 +834,7 @@ class Campaign:
             message = self.comm.recv(source=source, tag=tag)
             if tag == TAG_DONE:
                 self.finished(message, source)
+            self.ready.add(source)
             if tag in (TAG_READY, TAG_DONE):
                 self.give(source)
         if now - self.last_print > 60.0:
@@ -851,6 +861,8 @@ class Campaign:
         previous = signal.signal(signal.SIGTERM, terminate)
         try:
             self.table = ResultsTable(out / "results.csv", LEADING)
+            if not self.table.path.exists():
+                self.table.rewrite()  # the header, so that the table exists from the start
             self.write_manifest(None)
             self.classify()
             total = len(self.tasks)
@@ -860,6 +872,12 @@ class Campaign:
                      f"({self.failed} failed), {len(self.pending)} to run on {how}"
                      + (f"; {self.plan.duplicates} duplicate combinations merged" if self.plan.duplicates else ""))
             self.log(f"session start: {len(self.pending)} to run, {self.skipped} skipped, {self.size} ranks")
+            # Give every rank its first case before rank 0 starts one of its own (building a
+            # large case can take seconds, during which rank 0 answers nobody).
+            wait_until = time.perf_counter() + 10.0
+            while len(self.ready) < self.size - 1 and self.pending and time.perf_counter() < wait_until:
+                self.service(force=True)
+                time.sleep(0.002)
             while self.master_works and self.pending and self.accepting():
                 self.service(force=True)
                 if not self.pending or not self.accepting():

@@ -10,8 +10,8 @@ value 8.9875517923e9. The spider (node 0, Q_s) takes part only when
 
 import numpy as np
 
-from gossamer import ForceTerm, Key, RunFailure, hookimpl
-from gossamer.case import non_negative, positive
+from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
+from gossamer.case import at_least, non_negative, positive
 
 
 def coulomb_nodes(scene):
@@ -23,7 +23,13 @@ def coulomb_nodes(scene):
 
 
 class Coulomb(ForceTerm):
-    """Pairwise inverse-square repulsion; one 6-DOF stencil [x_i, x_k] per pair i < k."""
+    """Pairwise inverse-square repulsion; one 6-DOF stencil [x_i, x_k] per pair i < k.
+
+    With ``jacobian = "near"`` the pairs are split into a near block (positions
+    along their threads within ``near_nodes``; exact Jacobian) and a far block
+    (forces only): the residual stays exact and Newton becomes an inexact
+    Newton method, trading a few iterations for a sparse Jacobian.
+    """
 
     name = "coulomb"
     description = "Coulomb repulsion k_e q_i q_k r/|r|^3 between charged nodes"
@@ -34,6 +40,11 @@ class Coulomb(ForceTerm):
         "min_distance": Key("float", 0.0, "m",
                             "refuse states with two charged nodes closer than this (0: two thread radii, "
                             "where the threads would touch)", non_negative),
+        "jacobian": Key("str", "auto", "-", "exact: every pair in the Jacobian; near: only pairs within "
+                        "near_nodes along the threads (inexact Newton, exact residual); auto: exact up to "
+                        "100 charged nodes", None, ("auto", "exact", "near")),
+        "near_nodes": Key("int", 3, "-", "near Jacobian: pairs whose positions along their threads differ "
+                          "by at most this many nodes", at_least(0)),
     }
 
     @classmethod
@@ -44,13 +55,36 @@ class Coulomb(ForceTerm):
         super().__init__(scene, config)
         nodes = coulomb_nodes(scene)
         a, b = np.triu_indices(nodes.size, k=1)
-        self.pair = np.stack([nodes[a], nodes[b]], axis=1)          # (n_pairs, 2) with i < k
-        self.qq = self.config["coulomb_constant"] * scene.charge[self.pair[:, 0]] * scene.charge[self.pair[:, 1]]
-        self.dofs = np.concatenate([scene.node_dofs(self.pair[:, 0]), scene.node_dofs(self.pair[:, 1])], axis=1)
+        pair = np.stack([nodes[a], nodes[b]], axis=1)                # (n_pairs, 2) with i < k
+        mode = self.config["jacobian"]
+        if mode == "near" or (mode == "auto" and nodes.size > 100):
+            # Position along the thread (the spider counts as position -1): near pairs first.
+            along = np.where(pair == 0, -1, (pair - 1) % scene.nodes_per_thread)
+            near = np.abs(along[:, 0] - along[:, 1]) <= self.config["near_nodes"]
+            pair = np.concatenate([pair[near], pair[~near]])
+            self.n_near = int(near.sum())
+        else:
+            self.n_near = len(pair)
+        self.pair = pair
+        self.qq = self.config["coulomb_constant"] * scene.charge[pair[:, 0]] * scene.charge[pair[:, 1]]
+        self.dofs = np.concatenate([scene.node_dofs(pair[:, 0]), scene.node_dofs(pair[:, 1])], axis=1)
         self.min_distance = self.config["min_distance"] or 2.0 * scene.case["threads"]["radius"]
+        x0 = scene.positions(scene.q0)
+        start = np.linalg.norm(x0[pair[:, 0]] - x0[pair[:, 1]], axis=1)
+        if start.size and start.min() < self.min_distance:
+            raise CaseError(scene.case_source, "threads.spacing",
+                            f"charged nodes start {start.min():.3g} m apart, closer than min_distance "
+                            f"{self.min_distance:g} m (two thread radii by default)",
+                            "space the threads further apart or set [plugins.coulomb] min_distance")
 
     def stencils(self):
-        return [self.dofs]
+        if self.n_near == len(self.pair):
+            return [self.dofs]
+        return [self.dofs[: self.n_near], self.dofs[self.n_near:]]
+
+    def block_has_jacobian(self, index: int) -> bool:
+        """The far pairs of the near Jacobian (block 1) carry forces only."""
+        return index == 0
 
     def evaluate(self, q, step, jacobian=True):
         x = self.scene.positions(q)
@@ -69,15 +103,19 @@ class Coulomb(ForceTerm):
         Fi = (self.qq * inv3)[:, None] * r
         F = np.concatenate([Fi, -Fi], axis=1)
         J = None
+        m = self.n_near
         if jacobian:
-            K = self.qq[:, None, None] * (inv3[:, None, None] * np.eye(3)
-                                          - 3.0 * (inv3 / dist ** 2)[:, None, None] * r[:, :, None] * r[:, None, :])
-            J = np.empty((len(r), 6, 6))
+            rn, inv3n = r[:m], inv3[:m]
+            K = self.qq[:m, None, None] * (inv3n[:, None, None] * np.eye(3)
+                                           - 3.0 * (inv3n / dist[:m] ** 2)[:, None, None] * rn[:, :, None] * rn[:, None, :])
+            J = np.empty((m, 6, 6))
             J[:, :3, :3] = K
             J[:, 3:, 3:] = K
             J[:, :3, 3:] = -K
             J[:, 3:, :3] = -K
-        return [(F, J)]
+        if m == len(self.pair):
+            return [(F, J)]
+        return [(F[:m], J), (F[m:], None)]
 
 
 @hookimpl

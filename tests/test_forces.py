@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gossamer import RunFailure, StepContext, build_scene, case_from_dict
+from gossamer import CaseError, RunFailure, StepContext, build_scene, case_from_dict
 from gossamer.plugins import build_registry
 from gossamer.simulation import build_field
 from gossamer.testing import check_term, direction, perturbed_states, step_context
@@ -166,9 +166,14 @@ def test_coulomb_min_distance_and_coincident_nodes():
     q = scene.q0.copy()
     step = StepContext(t_old=0.25, dt=0.01, q_old=q.copy(), v_old=np.zeros_like(q))
     a, b = scene.tip_nodes
-    with pytest.raises(RunFailure, match=rf"nodes {a} .* {b} .*t = 0\.26"):
-        Coulomb(scene, {"min_distance": 1.0}).evaluate(q, step)
-    Coulomb(scene, {"min_distance": 1e-3}).evaluate(q, step)  # 5 mm apart: fine
+    # Tips start 5 mm apart: a 1 m exclusion distance refuses the case itself, before any step.
+    with pytest.raises(CaseError, match=r"\[threads.spacing\] charged nodes start 0.005 m apart"):
+        Coulomb(scene, {"min_distance": 1.0})
+    term = Coulomb(scene, {"min_distance": 1e-3})
+    term.evaluate(q, step)  # 5 mm apart: fine
+    scene.positions(q)[b] = scene.positions(q)[a] + [0.0, 5e-4, 0.0]
+    with pytest.raises(RunFailure, match=rf"nodes {a} .* {b} .*0.0005 m apart .*t = 0\.26"):
+        term.evaluate(q, step)
     # Default: closer than two thread radii (the threads would touch) is refused.
     scene.positions(q)[b] = scene.positions(q)[a] + [0.0, 1.5 * 300e-9, 0.0]
     with pytest.raises(RunFailure, match=r"4.5e-07 m apart \(min_distance 6e-07 m\)"):

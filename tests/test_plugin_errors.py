@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import gossamer.plugins
-from gossamer import (CaseError, ForceTerm, Key, PluginError, RunFailure, Simulation, build_registry,
+from gossamer import (CaseError, ForceTerm, Key, PluginError, RunFailure, Simulation, build_registry, build_scene,
                       case_from_dict, hookimpl, plugin_manager)
 from gossamer.testing import check_term
 
@@ -49,7 +49,8 @@ class OutsideStencil(NodeTerm):
     name = "outside_stencil"
 
     def stencils(self):
-        return [self.scene.node_dofs(np.arange(self.scene.n_nodes) + 2)]   # node 6 of 5: DOFs 18..20
+        nodes = np.arange(self.scene.n_nodes) + 2                        # node 6 of 5: DOFs 18..20
+        return [3 * nodes[:, None] + np.arange(3)]                        # by hand: node_dofs would refuse
 
 
 class NegativeStencil(NodeTerm):
@@ -168,6 +169,14 @@ def test_stencil_outside_the_dofs_is_refused_before_anything_runs(cls, shape):
     assert str(error.value) == expected
 
 
+def test_node_and_edge_dof_helpers_refuse_indices_past_the_network():
+    scene = build_scene(case_from_dict(CASE))
+    with pytest.raises(IndexError, match=rf"node indices must lie in \[0, {scene.n_nodes}\)"):
+        scene.node_dofs([scene.n_nodes])
+    with pytest.raises(IndexError, match=rf"edge indices must lie in \[0, {scene.n_edges}\)"):
+        scene.twist_dofs([-1])
+
+
 # ---------------------------------------------------------------- shapes: the run stops, naming the term
 @pytest.mark.parametrize("cls, fragment", [
     (WrongJacobian, "force term 'wrong_jacobian': block 0 returned a Jacobian of shape (5, 3, 2), "
@@ -223,3 +232,54 @@ def test_a_misspelt_option_of_a_plugin_term_is_refused_with_a_suggestion():
         Simulation(case, None, manager=plugin_manager(extra_plugins=[PLUGIN]), echo=False)
     assert str(error.value) == ("<dict>: [plugins.node_term.scael] force term 'node_term' has no option "
                                 "'scael'. Fix: did you mean 'scale'?")
+
+
+# ---------------------------------------------------------------- a wrong Jacobian: the checks say where
+class Cubic(NodeTerm):
+    """F_z = -k z^3 on node 2 (k = 1 N/m^3), J = -3 k z^2; ``wrong`` uses -2 k z^2."""
+
+    name = "cubic"
+    wrong = False
+
+    def stencils(self):
+        return [self.scene.node_dofs([2])]
+
+    def evaluate(self, q, step, jacobian=True):
+        z = q[self.scene.node_dofs([2])[:, 2]]
+        F = np.zeros((1, 3))
+        F[:, 2] = -z ** 3
+        J = None
+        if jacobian:
+            J = np.zeros((1, 3, 3))
+            J[:, 2, 2] = -(2.0 if self.wrong else 3.0) * z ** 2
+        return [(F, J)]
+
+
+class WrongCubic(Cubic):
+    name = "wrong_cubic"
+    wrong = True
+
+
+def test_fd_and_taylor_checks_and_the_report_name_the_wrong_derivative():
+    from gossamer.testing import fd_check, jacobian_report, random_state, scene_for, step_context, taylor_check
+
+    scene = scene_for(CASE)
+    q = random_state(scene, "bent", seed=1)
+    step = step_context(scene, q)
+    good, bad = Cubic(scene), WrongCubic(scene)
+    # The exact one passes both halves, and its dense comparison is at round-off (h = 1e-6 edge
+    # lengths: truncation ~h^2, round-off ~eps |F| / h ~ 1e-10 of the entry).
+    fd_check(good, q, step)
+    taylor_check(good, q, step)
+    assert float(jacobian_report(good, q, step).split("(")[1].split()[0]) < 1e-8
+    # The wrong one is a third off in one entry: an FD error of 1/3 and a Taylor slope of 1.
+    with pytest.raises(AssertionError, match=r"force term 'wrong_cubic' fails the finite-difference check:"
+                                             r"\n  block 0: FD error 3\.3\de-01 \(limit 1e-05\)"):
+        fd_check(bad, q, step)
+    with pytest.raises(AssertionError, match=r"force term 'wrong_cubic' fails the Taylor check:"
+                                             r"\n  block 0: Taylor rate 1\.0\d \(limit 1\.8\)"):
+        taylor_check(bad, q, step)
+    report = jacobian_report(bad, q, step).splitlines()
+    z = scene.positions(q)[2, 2]
+    assert report[1].startswith(f"  dF[x2.z]/d[x2.z]: analytic {-2 * z ** 2:.6e}, "
+                                f"finite difference {-3 * z ** 2:.6e}"), report

@@ -13,9 +13,19 @@ SMALL = {"threads": {"count": 1, "nodes": 4, "length": 0.02}, "air": {},
 
 def test_nested_tables_flatten_to_petsc_option_names():
     flat = flatten_options({"ksp": {"type": "gmres", "rtol": 1e-9}, "pc_type": "ilu",
-                            "snes": {"monitor": ""}, "-snes_view": True})
+                            "snes": {"monitor": ""}, "-snes_view": True, "ksp_monitor": False})
     assert flat == {"ksp_type": "gmres", "ksp_rtol": "1e-09", "pc_type": "ilu",
-                    "snes_monitor": "", "snes_view": "true"}
+                    "snes_monitor": "", "snes_view": ""}
+
+
+def test_options_petsc_refuses_are_a_case_error_naming_the_section():
+    import pytest
+
+    from gossamer.errors import CaseError
+
+    raw = {**SMALL, "solver": {"petsc": {"snes_monitor": "true"}}}
+    with pytest.raises(CaseError, match=r"\[solver.petsc\] PETSc refused the solver options"):
+        Simulation(case_from_dict(raw), echo=False)
 
 
 def test_case_options_reach_petsc_and_do_not_leak_into_the_next_case():

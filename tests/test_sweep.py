@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from gossamer.case import SCHEMA, case_id
+from gossamer.case import case_id
 from gossamer.errors import CaseError
 from gossamer.io.results import ResultsTable, read_results
 from gossamer.sweep import list_cases, load_sweep, run_sweep
