@@ -405,7 +405,6 @@ def main(argv=None) -> int:
         write_csv(out / "stability.csv", [done.get(c.name) or earlier[c.name] for c in CASES
                                           if c.name in done or c.name in earlier])
     total = time.perf_counter() - wall0
-    command = "python benchmarks/stability.py " + " ".join(sys.argv[1:] if argv is None else argv)
     if args.doc:
         every = {r["name"]: r for r in rows}
         every = [every.get(c.name) or earlier[c.name] for c in CASES if c.name in every or c.name in earlier]
