@@ -10,25 +10,11 @@ import tomllib
 import pytest
 
 from gossamer.io.vtk import read_collection, read_frame
+from tiny import tiny_case
 
 GOSSAMER = [sys.executable, "-m", "gossamer.cli"]
 
-SMALL = """
-[threads]
-count = 2
-nodes = 6
-length = 0.05
-[charge]
-total = 1e-9
-distribution = "tip"
-[air]
-[field]
-model = "morley"
-[time]
-t_end = 0.05
-[output]
-every = 0.01
-"""
+SMALL = tiny_case()
 
 
 def gossamer(*args, cwd=None):

@@ -17,6 +17,7 @@ import pytest
 from PIL import Image
 
 from gossamer.io.vtk import read_collection, read_frame
+from tiny import tiny_case
 
 SCRIPT = Path(__file__).resolve().parents[1] / "docs" / "paraview_tubes.py"
 PVBATCH, XVFB_RUN = shutil.which("pvbatch"), shutil.which("xvfb-run")
@@ -25,22 +26,7 @@ pytestmark = pytest.mark.skipif(
     reason="ParaView's pvbatch or xvfb-run is not installed (Debian: paraview python3-paraview xvfb xauth; "
            "`make test` installs them)")
 
-TINY = """
-[threads]
-count = 2
-nodes = 8
-length = 0.05
-[charge]
-total = 1e-9
-distribution = "tip"
-[air]
-[field]
-model = "morley"
-[time]
-t_end = 0.05
-[output]
-every = 0.005
-"""
+TINY = tiny_case(nodes=8, every=0.005)
 SIZE = (400, 600)
 
 

@@ -13,24 +13,9 @@ from gossamer.errors import CaseError
 from gossamer.io.results import ResultsTable, read_results
 from gossamer.plot import gorham_threshold, plot, terminal_velocity, v_bar
 from gossamer.sweep import run_sweep
+from tiny import tiny_case
 
-TINY = """
-[threads]
-count = 1
-nodes = 6
-length = 0.05
-[charge]
-total = 1e-9
-[air]
-[field]
-model = "morley"
-[time]
-t_end = 0.05
-dt_initial = 1e-3
-[output]
-every = 0.01
-vtk = false
-"""
+TINY = tiny_case(count=1, dt_initial=1e-3, vtk=False)
 
 LIFT = """
 [sweep]

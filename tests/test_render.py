@@ -18,23 +18,9 @@ from gossamer.io.vtk import SeriesWriter, frame_mesh, read_collection, read_fram
 from gossamer.render import (ANIMATION_SIZE, CONE_SIZE, MODEL_BOX, SNAPSHOT_SIZE, RenderError, find_ffmpeg,
                              length_text, nice, render_run, time_label)
 from gossamer.scene import build_scene
+from tiny import tiny_case
 
-TINY = """
-[threads]
-count = 2
-nodes = 8
-length = 0.05
-[charge]
-total = 1e-9
-distribution = "tip"
-[air]
-[field]
-model = "morley"
-[time]
-t_end = 0.05
-[output]
-every = 0.005
-"""
+TINY = tiny_case(nodes=8, every=0.005)
 N_POINTS = 2 * 8 + 1
 TIP_TIMES = ("0.00202", "0.0222", "0.122", "0.422")  # the paper's tip-charge snapshot times, s
 

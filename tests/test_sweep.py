@@ -15,28 +15,12 @@ from gossamer.case import case_id
 from gossamer.errors import CaseError
 from gossamer.io.results import ResultsTable, read_results
 from gossamer.sweep import list_cases, load_sweep, run_sweep
+from tiny import tiny_case
 
 GOSSAMER = [sys.executable, "-m", "gossamer.cli"]
 MPIRUN = shutil.which("mpirun") or ("/usr/bin/mpirun" if os.path.exists("/usr/bin/mpirun") else None)
 
-TINY = """
-[threads]
-count = 2
-nodes = 6
-length = 0.05
-[charge]
-total = 1e-9
-distribution = "tip"
-[air]
-[field]
-model = "morley"
-[time]
-t_end = 0.05
-dt_initial = 1e-3
-[output]
-every = 0.01
-vtk = false
-"""
+TINY = tiny_case(dt_initial=1e-3, vtk=False)
 
 SIX = """
 [sweep]

@@ -132,3 +132,18 @@ def test_two_threads_spread_symmetrically_and_never_cross():
     # never touch (2 r_t = 0.6 um) and, mirror-symmetric, never cross.
     assert 2 * R_T < summary["min_thread_distance"] < 100e-6
     assert summary["min_thread_distance_time"] < 0.05
+
+
+def test_threads_that_touch_are_reported_as_a_warning():
+    """Two uncharged threads hanging below a falling spider draw together (nothing keeps them apart:
+    the model has no contact); the summary must say so rather than stay silent."""
+    raw = {"threads": {"count": 2, "nodes": 10, "length": 0.05}, "air": {},
+           "time": {"t_end": 1.5}, "output": {"vtk": False, "progress": 0.0}}
+    _, summary = run(raw)
+    assert summary["min_thread_distance"] < 2 * R_T
+    assert len(summary["warnings"]) == 1 and "the threads touched" in summary["warnings"][0]
+    # A case whose threads stay apart carries no warning.
+    raw["charge"] = {"total": 2e-9, "distribution": "uniform"}
+    raw["field"] = {"model": "morley"}
+    _, apart = run(raw)
+    assert apart["min_thread_distance"] > 2 * R_T and apart["warnings"] == []
