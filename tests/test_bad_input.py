@@ -26,7 +26,9 @@ from gossamer.case import SCHEMA, case_from_dict, load_case, validate
 from gossamer.errors import CaseError
 from gossamer.sweep import load_sweep
 
-PROFILE = settings(max_examples=25, deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow])
+# Derandomised: CI sees the same examples as every other run; filtering valid cases is expected.
+PROFILE = settings(max_examples=25, deadline=None, database=None, derandomize=True,
+                   suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 CLOSED = [s for s in SCHEMA if s not in ("field", "plugins") and any(len(k) > 3 for k in SCHEMA[s])]
 NAME = st.text(string.ascii_lowercase + "_", min_size=1, max_size=12)
 
