@@ -301,7 +301,7 @@ def test_text_that_is_not_toml_gives_one_case_error_with_the_file(text):
 BASE = "[threads]\ncount = 1\nnodes = 4\nlength = 0.05\n[charge]\ntotal = 1e-9\n[air]\n[field]\nmodel = \"morley\"\n"
 
 
-def sweep_refusal(text, key=None):
+def assert_sweep_refused(text, key=None):
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "base.toml").write_text(BASE)
         path = Path(tmp) / "s.sweep.toml"
@@ -325,7 +325,7 @@ def test_a_sweep_over_a_misspelt_case_key_is_refused_naming_it(data):
     where = data.draw(st.sampled_from(["parameters", "set"]))
     value = "[1, 2]" if where == "parameters" else "1"
     text = f'[sweep]\nbase = "base.toml"\n[sweep.{where}]\n"{section}.{wrong}" = {value}\n'
-    message = sweep_refusal(text, f'sweep.{where}."{section}.{wrong}"')
+    message = assert_sweep_refused(text, f'sweep.{where}."{section}.{wrong}"')
     assert f"unknown key '{wrong}'" in message
 
 
@@ -333,7 +333,7 @@ def test_a_sweep_over_a_misspelt_case_key_is_refused_naming_it(data):
 @given(NAME)
 def test_an_unknown_sweep_key_is_refused(name):
     assume(name not in ("base", "mode", "parameters", "set", "derived", "figure", "name", "description"))
-    sweep_refusal(f'[sweep]\nbase = "base.toml"\n{name} = 1\n', f"sweep.{name}")
+    assert_sweep_refused(f'[sweep]\nbase = "base.toml"\n{name} = 1\n', f"sweep.{name}")
 
 
 @PROFILE
@@ -342,7 +342,7 @@ def test_an_unknown_sweep_key_is_refused(name):
                                                                    st.integers(-3, 0)).map(list)))
 def test_a_bad_range_table_is_refused(form, args):
     text = f'[sweep]\nbase = "base.toml"\n[sweep.parameters]\n"charge.total" = {{ {form} = {args} }}\n'
-    sweep_refusal(text, 'sweep.parameters."charge.total"')
+    assert_sweep_refused(text, 'sweep.parameters."charge.total"')
 
 
 @pytest.mark.parametrize("text, key", [
@@ -355,7 +355,7 @@ def test_a_bad_range_table_is_refused(form, args):
      'sweep.parameters."plugins.coulumb.min_distance"'),
 ])
 def test_structural_sweep_mistakes_are_refused(text, key):
-    sweep_refusal(text, key)
+    assert_sweep_refused(text, key)
 
 
 # ---------------------------------------------------------------------------- plugins that fail to import

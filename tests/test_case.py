@@ -8,7 +8,7 @@ from gossamer.case import SCHEMA, apply_override, case_from_dict, load_case, val
 from gossamer.errors import CaseError
 
 
-def refuse(raw, *fragments):
+def assert_refused(raw, *fragments):
     with pytest.raises(CaseError) as info:
         validate(raw, "bad.toml")
     text = str(info.value)
@@ -36,8 +36,8 @@ def test_defaults_are_the_papers_values():
 
 
 def test_unknown_section_and_key_suggest_the_right_name():
-    refuse({"thread": {}}, "[thread]", "did you mean 'threads'?")
-    refuse({"threads": {"node": 10}}, "[threads.node]", "unknown key 'node'", "did you mean 'nodes'?")
+    assert_refused({"thread": {}}, "[thread]", "did you mean 'threads'?")
+    assert_refused({"threads": {"node": 10}}, "[threads.node]", "unknown key 'node'", "did you mean 'nodes'?")
 
 
 @pytest.mark.parametrize("raw, fragment", [
@@ -54,7 +54,7 @@ def test_unknown_section_and_key_suggest_the_right_name():
     ({"gravity": {"g": True}}, "expected a number"),
 ])
 def test_non_physical_or_mistyped_values_are_refused(raw, fragment):
-    refuse(raw, fragment)
+    assert_refused(raw, fragment)
 
 
 def test_override_parses_toml_values_and_nests():
