@@ -348,14 +348,19 @@ def side_by_side(images: list[np.ndarray]) -> np.ndarray:
     return np.concatenate([part for im in padded for part in (im, gap)][:-1], axis=1)
 
 
-def render_snapshots(run: Run, out: Path, times, array, tube_scale, size=SNAPSHOT_SIZE):
-    """One side view per time asked for and their strip ``unfolding.png``; returns the paths."""
-    picks = nearest_frames(run, times)
+def side_view(run: Run, picks, array, tube_scale, size):
+    """Frames ``picks`` of a run, their common style, a side view framing them all, and a plotter."""
     frames = [read_lines(run.frames[i][1], run.frames[i][0]) for i in picks]
     style = make_style(run, frames, array, tube_scale)
     up = np.array([0.0, 0.0, 1.0])
     view = fit_view(frames, side_direction(frames[-1], up), up, size, pad=style.spider_radius)
-    plotter = new_plotter(size)
+    return frames, style, view, new_plotter(size)
+
+
+def render_snapshots(run: Run, out: Path, times, array, tube_scale, size=SNAPSHOT_SIZE):
+    """One side view per time asked for and their strip ``unfolding.png``; returns the paths."""
+    picks = nearest_frames(run, times)
+    frames, style, view, plotter = side_view(run, picks, array, tube_scale, size)
     written, images = [], []
     t_last = run.times[-1]
     for asked, frame in zip(times, frames):
@@ -446,11 +451,7 @@ def render_animation(run: Run, out: Path, array, tube_scale, kind="gif", fps=10.
     if kind == "mp4":
         require_ffmpeg()
     picks = animation_frames(run, max_frames)
-    frames = [read_lines(run.frames[i][1], run.frames[i][0]) for i in picks]
-    style = make_style(run, frames, array, tube_scale)
-    up = np.array([0.0, 0.0, 1.0])
-    view = fit_view(frames, side_direction(frames[-1], up), up, size, pad=style.spider_radius)
-    plotter = new_plotter(size)
+    frames, style, view, plotter = side_view(run, picks, array, tube_scale, size)
     images = []
     for k, frame in enumerate(frames):
         draw(plotter, frame, style, view, f"t = {frame.time:.4g} s  (frame {k + 1}/{len(frames)})\n"
