@@ -1,0 +1,30 @@
+"""The assembled (scaled) Jacobian is the derivative of the assembled residual, fixed DOFs left out."""
+
+import numpy as np
+
+from gossamer import case_from_dict
+from gossamer.simulation import Simulation
+from gossamer.testing import perturbed_states, step_context
+
+
+def test_assembled_jacobian_matches_central_differences_of_the_residual():
+    raw = {"threads": {"count": 2, "nodes": 5, "length": 0.05}, "air": {"velocity": [0.0, 0.01, 0.02]},
+           "charge": {"total": 2e-9, "distribution": "uniform"}, "field": {"model": "morley"},
+           "constraints": {"fixed_nodes": [3], "fixed_twist": [1]}}
+    sim = Simulation(case_from_dict(raw), echo=False)
+    assembler, scene = sim.assembler, sim.scene
+    q = perturbed_states(scene, "twisted", seed=4)
+    step = step_context(scene, q, dt=1e-3)
+    for term in sim.terms:
+        term.accept_step(q, step)
+    residual, values = assembler.residual_and_jacobian(q, step)
+    J = assembler.jacobian_matrix(values)
+    assert J.shape == (assembler.n_free, assembler.n_free) == (scene.ndof - 4,) * 2
+    d = np.random.default_rng(0).standard_normal(assembler.n_free) * 1e-3
+    h = 1e-6
+    plus = assembler.residual(assembler.full_state(h * d, q), step)
+    minus = assembler.residual(assembler.full_state(-h * d, q), step)
+    fd = (plus - minus) / (2 * h)
+    # Central differences: O(h^2) truncation, round-off ~eps |R| / h; 1e-6 relative is ample.
+    assert np.linalg.norm(J @ d - fd) < 1e-6 * np.linalg.norm(fd)
+    np.testing.assert_allclose(residual, assembler.residual(q, step), rtol=0, atol=1e-12 * np.abs(residual).max())
