@@ -17,6 +17,22 @@ from .errors import PluginError, RunFailure
 from .force_term import ForceTerm, StepContext
 
 
+def layer_order(scene) -> np.ndarray:
+    """All DOFs ordered layer by layer: by position along the threads, then thread.
+
+    Each layer (the nodes and edges at one height on every thread) couples
+    only to its neighbours and, through Coulomb's near pairs, within itself,
+    so in this order the Jacobian is banded and its LU factors stay thin.
+    """
+    n_per, n_nodes = scene.nodes_per_thread, scene.n_nodes
+    node = np.arange(3 * n_nodes) // 3
+    node_along = np.where(node == 0, -1, (node - 1) % n_per)
+    edge = np.arange(scene.n_edges)
+    along = np.concatenate([node_along, edge % n_per])
+    thread = np.concatenate([scene.node_thread[node], scene.edge_thread])
+    return np.lexsort((np.arange(scene.ndof), thread, along))
+
+
 class Block:
     """One stencil block of one term, with its place in the COO value array."""
 
@@ -34,7 +50,8 @@ class Assembler:
     def __init__(self, scene, terms: list[ForceTerm]):
         self.scene, self.terms = scene, list(terms)
         ndof = scene.ndof
-        self.free = np.flatnonzero(~scene.fixed)
+        order = layer_order(scene)
+        self.free = order[~scene.fixed[order]]
         self.free_index = np.full(ndof, -1, dtype=np.int64)
         self.free_index[self.free] = np.arange(self.free.size)
         self.row_scale = np.where(scene.position_dof, scene.reference_force,
@@ -64,6 +81,7 @@ class Assembler:
         self.value_scale = 1.0 / self.row_scale[rows_global]
         self.n_values = offset
         self.term_blocks = {id(t): [b for b in self.blocks if b.term is t] for t in self.terms}
+        self.action_terms = [t for t in self.terms if t.has_action]
         self.inertia_mass = scene.mass[self.free]
 
     @property
@@ -145,6 +163,27 @@ class Assembler:
         if not (np.all(np.isfinite(scaled)) and np.all(np.isfinite(values))):
             self.raise_non_finite(q, step)
         return scaled, values
+
+    @property
+    def matrix_free(self) -> bool:
+        """Whether part of the Jacobian is applied matrix-free (Newton-Krylov)."""
+        return bool(self.action_terms)
+
+    def jacobian_action(self, q: np.ndarray, step: StepContext, du: np.ndarray) -> np.ndarray:
+        """The scaled Jacobian's matrix-free part applied to free displacements ``du``.
+
+        Returns -(dF/dq du) / row_scale on the free DOFs for the blocks that
+        are not in COO form; COO values times ``du`` plus this is J du.
+        """
+        dq = np.zeros(self.scene.ndof)
+        dq[self.free] = du
+        total = np.zeros(self.scene.ndof)
+        for term in self.action_terms:
+            actions = term.jacobian_action(q, step, dq)
+            for block, action in zip(self.term_blocks[id(term)], actions):
+                if action is not None:
+                    total += np.bincount(block.flat, weights=np.ravel(action), minlength=self.scene.ndof)
+        return -total[self.free] / self.row_scale[self.free]
 
     def raise_non_finite(self, q: np.ndarray, step: StepContext):
         """Name the term that produced NaN or Inf, and where."""

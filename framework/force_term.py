@@ -49,6 +49,8 @@ class ForceTerm:
     description: ClassVar[str] = ""
     options: ClassVar[dict[str, Key]] = {}
     has_jacobian: ClassVar[bool] = True
+    # Terms whose Jacobian is partly applied matrix-free (see jacobian_action).
+    has_action: ClassVar[bool] = False
     # Terms that the scene selects by themselves; others only via [plugins] extra.
     automatic: ClassVar[bool] = True
 
@@ -90,6 +92,16 @@ class ForceTerm:
 
         ``F`` has shape (n_stencils, width); ``dFdq`` (n_stencils, width, width),
         or None when ``jacobian`` is False or the term has no Jacobian.
+        """
+        raise NotImplementedError
+
+    def jacobian_action(self, q: np.ndarray, step: StepContext, dq: np.ndarray) -> list:
+        """(dF/dq) dq for the blocks whose Jacobian is not in COO form, for terms with ``has_action``.
+
+        ``dq`` is a full DOF vector; one entry per stencil block: an array
+        (n_stencils, width) for blocks without a COO Jacobian, None for the
+        others. The solver then runs Newton-Krylov: the COO part is the
+        preconditioner, COO plus this action the operator.
         """
         raise NotImplementedError
 

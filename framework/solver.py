@@ -124,7 +124,17 @@ class NewtonSolver:
         self.snes = PETSc.SNES().create(comm=comm)
         self.snes.setOptionsPrefix(PREFIX)
         self.snes.setFunction(self._function, self.f)
-        self.snes.setJacobian(self._jacobian, self.J, self.J)
+        self.operator = None
+        if assembler.matrix_free:
+            # Newton-Krylov: the operator is the COO part plus the terms' matrix-free action,
+            # the preconditioner the COO part alone.
+            self.operator = JacobianOperator(self)
+            self.A = PETSc.Mat().createPython([n, n], context=self.operator, comm=comm)
+            self.A.setUp()
+            self.snes.setJacobian(self._jacobian, self.A, self.J)
+        else:
+            self.A = self.J
+            self.snes.setJacobian(self._jacobian, self.J, self.J)
         self.snes.setConvergenceTest(self._converged)
 
         defaults = {
@@ -137,6 +147,9 @@ class NewtonSolver:
             "pc_factor_mat_ordering_type": "nd",
             "pc_factor_shift_type": "inblocks",
         }
+        if assembler.matrix_free:
+            defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-6", "ksp_max_it": "100",
+                             "ksp_gmres_restart": "100"})
         defaults.update(flatten_options(solver_config.get("petsc", {})))
         self.options = defaults
         try:
@@ -178,6 +191,9 @@ class NewtonSolver:
             values = np.full(self.assembler.n_values, np.nan)
         P.setValuesCOO(values, addv=self.PETSc.InsertMode.INSERT_VALUES)
         P.assemble()
+        if self.operator is not None:
+            self.operator.linearise_at(x.getArray(readonly=True))
+            J.assemble()
 
     def _converged(self, snes, it, norms):
         Reason = self.PETSc.SNES.ConvergedReason
@@ -220,8 +236,25 @@ class NewtonSolver:
         return q, result
 
     def destroy(self):
-        for obj in (self.snes, self.J, self.x, self.f):
+        for obj in (self.snes, self.J, self.x, self.f) + ((self.A,) if self.operator else ()):
             obj.destroy()
+
+
+class JacobianOperator:
+    """PETSc python-matrix context: J du = (COO part) du + the terms' matrix-free action."""
+
+    def __init__(self, solver: NewtonSolver):
+        self.solver = solver
+        self.q = None
+
+    def linearise_at(self, displacement: np.ndarray) -> None:
+        self.q = self.solver.assembler.full_state(displacement, self.solver.q_old)
+
+    def mult(self, mat, x, y):
+        s = self.solver
+        s.J.mult(x, y)
+        action = s.assembler.jacobian_action(self.q, s.step, x.getArray(readonly=True))
+        y.setArray(y.getArray(readonly=True) + action)
 
 
 def reason_name(PETSc, reason: int) -> str:

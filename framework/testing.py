@@ -4,7 +4,7 @@
     check_term(MyTerm, case_dict)          # raises AssertionError with a report
 
 For each stencil block, the term's local Jacobian applied to a random
-direction d is compared with the central difference
+direction d (or, for blocks applied matrix-free, its ``jacobian_action``) is compared with the central difference
 (F(q + h d) - F(q - h d)) / 2h (error O(h^2)), and the Taylor remainder
 |F(q + h d) - F(q) - h J d| must fall like h^2 (like h with a wrong Jacobian).
 Terms with internal state (reference frames) are first committed at q, so the
@@ -155,13 +155,16 @@ def check_blocks(term: ForceTerm, q, step, seed=2, h=1e-6, steps=(1e-3, 5e-4, 2.
     plus = term.evaluate(q + h * d, step, jacobian=False)
     minus = term.evaluate(q - h * d, step, jacobian=False)
     shifted = [term.evaluate(q + s * d, step, jacobian=False) for s in steps]
+    actions = term.jacobian_action(q, step, d) if term.has_action else [None] * len(stencils)
     reports = []
     for b, idx in enumerate(stencils):
         F, J = base[b]
-        if J is None:
-            J = np.zeros(idx.shape + (idx.shape[1],))
-        dloc = d[idx]
-        Jd = np.einsum("nij,nj->ni", J, dloc)
+        if J is not None:
+            Jd = np.einsum("nij,nj->ni", J, d[idx])
+        elif actions[b] is not None:       # applied matrix-free
+            Jd = np.asarray(actions[b])
+        else:
+            Jd = np.zeros(idx.shape)
         fd = (plus[b][0] - minus[b][0]) / (2 * h)
         scale = float(np.linalg.norm(fd))
         # Round-off in F(q +- h d) limits the central difference to ~eps |F| / h.

@@ -13,6 +13,10 @@ import numpy as np
 from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
 
+from .coulomb_kernels import far_action, far_forces
+
+EXACT_UP_TO = 100  # charged nodes: 'auto' keeps every pair in the Jacobian up to this many
+
 
 def coulomb_nodes(scene):
     """Nodes that take part: charged thread nodes, and the spider if switched in."""
@@ -22,13 +26,54 @@ def coulomb_nodes(scene):
     return nodes
 
 
-class Coulomb(ForceTerm):
-    """Pairwise inverse-square repulsion; one 6-DOF stencil [x_i, x_k] per pair i < k.
+def along_threads(scene, nodes):
+    """Position of each node along its thread (0 next to the spider; the spider is -1)."""
+    return np.where(nodes == 0, -1, (nodes - 1) % scene.nodes_per_thread)
 
-    With ``jacobian = "near"`` the pairs are split into a near block (positions
-    along their threads within ``near_nodes``; exact Jacobian) and a far block
-    (forces only): the residual stays exact and Newton becomes an inexact
-    Newton method, trading a few iterations for a sparse Jacobian.
+
+def near_pairs(thread, along, near_same, near_across):
+    """Local index pairs (a, b), a < b, of the near block, built without visiting all pairs.
+
+    A pair is near when its positions along the threads differ by at most
+    ``near_same`` (same thread) or ``near_across`` (different threads); the
+    compiled kernels' ``is_near`` applies the same rule. Returns (n_near, 2).
+    """
+    n_rows = int(thread.max()) + 2                      # row 0: the spider (thread -1)
+    n_cols = int(along.max()) + 2                       # column 0: along -1
+    table = np.full((n_rows, n_cols + max(near_same, near_across) + 1), -1, dtype=np.int64)
+    table[thread + 1, along + 1] = np.arange(thread.size)
+    rows = np.arange(n_rows)
+    cols = np.arange(n_cols)
+    found = []
+    for gap in range(max(near_same, near_across) + 1):  # a handful of offsets, each vectorised
+        r1, r2, c = np.meshgrid(rows, rows, cols, indexing="ij")
+        same = r1 == r2
+        take = np.zeros(r1.shape, dtype=bool)
+        if 1 <= gap <= near_same:
+            take |= same
+        if gap <= near_across:
+            take |= (r1 < r2) if gap == 0 else ~same
+        a, b = table[r1[take], c[take]], table[r2[take], c[take] + gap]
+        keep = (a >= 0) & (b >= 0)
+        found.append(np.stack([np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])], axis=1))
+    pairs = np.concatenate(found) if found else np.zeros((0, 2), dtype=np.int64)
+    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+
+
+class Coulomb(ForceTerm):
+    """Pairwise inverse-square repulsion between charged nodes.
+
+    ``jacobian`` chooses how the all-pairs coupling enters Newton's method:
+    - ``exact``: one 6-DOF stencil [x_i, x_k] per pair with its exact local
+      Jacobian (dense coupling; for few charged nodes);
+    - ``matrix_free``: the near pairs (positions along the threads within
+      ``near_nodes`` on one thread, ``near_across`` between threads) as exact
+      pair stencils, the far pairs as one force per node from a compiled
+      all-pairs kernel, and their Jacobian applied matrix-free: Newton-Krylov
+      with the exact Jacobian, the sparse part as preconditioner;
+    - ``near``: as matrix_free but the far pairs leave the Jacobian
+      altogether (inexact Newton, exact residual);
+    - ``auto``: exact up to 100 charged nodes, matrix_free above.
     """
 
     name = "coulomb"
@@ -40,11 +85,14 @@ class Coulomb(ForceTerm):
         "min_distance": Key("float", 0.0, "m",
                             "refuse states with two charged nodes closer than this (0: two thread radii, "
                             "where the threads would touch)", non_negative),
-        "jacobian": Key("str", "auto", "-", "exact: every pair in the Jacobian; near: only pairs within "
-                        "near_nodes along the threads (inexact Newton, exact residual); auto: exact up to "
-                        "100 charged nodes", None, ("auto", "exact", "near")),
-        "near_nodes": Key("int", 3, "-", "near Jacobian: pairs whose positions along their threads differ "
+        "jacobian": Key("str", "auto", "-", "exact: every pair in the sparse Jacobian; matrix_free: near "
+                        "pairs in it, far pairs applied matrix-free (Newton-Krylov); near: far pairs left "
+                        "out of the Jacobian (inexact Newton); auto: exact up to 100 charged nodes, else "
+                        "matrix_free", None, ("auto", "exact", "matrix_free", "near")),
+        "near_nodes": Key("int", 3, "-", "near block: pairs on one thread whose positions along it differ "
                           "by at most this many nodes", at_least(0)),
+        "near_across": Key("int", 0, "-", "near block: pairs on two threads whose positions along them "
+                           "differ by at most this many nodes (-1: none)", at_least(-1)),
     }
 
     @classmethod
@@ -53,69 +101,104 @@ class Coulomb(ForceTerm):
 
     def __init__(self, scene, config=None):
         super().__init__(scene, config)
-        nodes = coulomb_nodes(scene)
-        a, b = np.triu_indices(nodes.size, k=1)
-        pair = np.stack([nodes[a], nodes[b]], axis=1)                # (n_pairs, 2) with i < k
+        self.nodes = nodes = coulomb_nodes(scene)
+        self.k_e = self.config["coulomb_constant"]
+        self.charge = scene.charge[nodes].astype(float)
+        self.thread = scene.node_thread[nodes].astype(np.int64)
+        self.along = along_threads(scene, nodes).astype(np.int64)
         mode = self.config["jacobian"]
-        if mode == "near" or (mode == "auto" and nodes.size > 100):
-            # Position along the thread (the spider counts as position -1): near pairs first.
-            along = np.where(pair == 0, -1, (pair - 1) % scene.nodes_per_thread)
-            near = np.abs(along[:, 0] - along[:, 1]) <= self.config["near_nodes"]
-            pair = np.concatenate([pair[near], pair[~near]])
-            self.n_near = int(near.sum())
+        if mode == "auto":
+            mode = "exact" if nodes.size <= EXACT_UP_TO else "matrix_free"
+        self.mode = mode
+        self.has_action = mode == "matrix_free"
+        if mode == "exact":
+            local = np.stack(np.triu_indices(nodes.size, k=1), axis=1)
+            self.near_same = self.near_across = nodes.size  # every pair is in the pair block
         else:
-            self.n_near = len(pair)
-        self.pair = pair
-        self.qq = self.config["coulomb_constant"] * scene.charge[pair[:, 0]] * scene.charge[pair[:, 1]]
-        self.dofs = np.concatenate([scene.node_dofs(pair[:, 0]), scene.node_dofs(pair[:, 1])], axis=1)
+            self.near_same, self.near_across = self.config["near_nodes"], self.config["near_across"]
+            local = near_pairs(self.thread, self.along, self.near_same, self.near_across)
+        self.local_pair = local
+        self.pair = nodes[local]                                      # (n_pairs, 2) global nodes
+        self.n_near = len(local)
+        self.qq = self.k_e * self.charge[local[:, 0]] * self.charge[local[:, 1]]
+        self.dofs = np.concatenate([scene.node_dofs(self.pair[:, 0]), scene.node_dofs(self.pair[:, 1])], axis=1)
+        self.node_stencils = scene.node_dofs(nodes)
         self.min_distance = self.config["min_distance"] or 2.0 * scene.case["threads"]["radius"]
-        x0 = scene.positions(scene.q0)
-        start = np.linalg.norm(x0[pair[:, 0]] - x0[pair[:, 1]], axis=1)
-        if start.size and start.min() < self.min_distance:
+        x0 = scene.positions(scene.q0)[nodes]
+        d, _, _ = self.closest_pair(x0)
+        if d < self.min_distance:
             raise CaseError(scene.case_source, "threads.spacing",
-                            f"charged nodes start {start.min():.3g} m apart, closer than min_distance "
+                            f"charged nodes start {d:.3g} m apart, closer than min_distance "
                             f"{self.min_distance:g} m (two thread radii by default)",
                             "space the threads further apart or set [plugins.coulomb] min_distance")
 
+    @property
+    def split(self) -> bool:
+        """Whether the far pairs form a second, per-node block."""
+        return self.mode != "exact"
+
+    def closest_pair(self, x):
+        """(distance, i, k) of the closest charged pair, nodes global; x holds the charged nodes."""
+        best = (np.inf, -1, -1)
+        if self.n_near:
+            dist = np.linalg.norm(x[self.local_pair[:, 0]] - x[self.local_pair[:, 1]], axis=1)
+            p = int(np.argmin(dist))
+            best = (float(dist[p]), *self.pair[p])
+        if self.split:
+            _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
+                                    self.near_across, self.k_e)
+            if d < best[0]:
+                best = (float(d), self.nodes[i], self.nodes[k])
+        return best
+
     def stencils(self):
-        if self.n_near == len(self.pair):
-            return [self.dofs]
-        return [self.dofs[: self.n_near], self.dofs[self.n_near:]]
+        return [self.dofs, self.node_stencils] if self.split else [self.dofs]
 
     def block_has_jacobian(self, index: int) -> bool:
-        """The far pairs of the near Jacobian (block 1) carry forces only."""
+        """The far pairs (block 1) carry forces only; matrix_free applies their Jacobian."""
         return index == 0
 
+    def refuse(self, x, d, i, k, step):
+        raise RunFailure(
+            f"coulomb: charged nodes {i} at {x[i].tolist()} m and {k} at {x[k].tolist()} m are "
+            f"{d:.3g} m apart (min_distance {self.min_distance:g} m) at "
+            f"t = {step.t_new:.6g} s. Fix: lower [plugins.coulomb] min_distance, or reduce dt/charges")
+
     def evaluate(self, q, step, jacobian=True):
-        x = self.scene.positions(q)
-        xi, xk = x[self.pair[:, 0]], x[self.pair[:, 1]]
-        r = xi - xk
+        x_all = self.scene.positions(q)
+        x = x_all[self.nodes]
+        a, b = self.local_pair[:, 0], self.local_pair[:, 1]
+        r = x[a] - x[b]
         dist = np.linalg.norm(r, axis=1)
-        too_close = dist < self.min_distance
-        if np.any(too_close):
-            p = int(np.flatnonzero(too_close)[0])
-            i, k = self.pair[p]
-            raise RunFailure(
-                f"coulomb: charged nodes {i} at {xi[p].tolist()} m and {k} at {xk[p].tolist()} m are "
-                f"{dist[p]:.3g} m apart (min_distance {self.min_distance:g} m) at "
-                f"t = {step.t_new:.6g} s. Fix: lower [plugins.coulomb] min_distance, or reduce dt/charges")
+        if self.n_near and dist.min() < self.min_distance:
+            p = int(np.argmin(dist))
+            self.refuse(x_all, dist[p], *self.pair[p], step)
         inv3 = 1.0 / dist ** 3
         Fi = (self.qq * inv3)[:, None] * r
         F = np.concatenate([Fi, -Fi], axis=1)
         J = None
-        m = self.n_near
         if jacobian:
-            rn, inv3n = r[:m], inv3[:m]
-            K = self.qq[:m, None, None] * (inv3n[:, None, None] * np.eye(3)
-                                           - 3.0 * (inv3n / dist[:m] ** 2)[:, None, None] * rn[:, :, None] * rn[:, None, :])
-            J = np.empty((m, 6, 6))
+            K = self.qq[:, None, None] * (inv3[:, None, None] * np.eye(3)
+                                          - 3.0 * (inv3 / dist ** 2)[:, None, None] * r[:, :, None] * r[:, None, :])
+            J = np.empty((len(r), 6, 6))
             J[:, :3, :3] = K
             J[:, 3:, 3:] = K
             J[:, :3, 3:] = -K
             J[:, 3:, :3] = -K
-        if m == len(self.pair):
+        if not self.split:
             return [(F, J)]
-        return [(F[:m], J), (F[m:], None)]
+        far, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
+                                  self.near_across, self.k_e)
+        if d < self.min_distance:
+            self.refuse(x_all, d, self.nodes[i], self.nodes[k], step)
+        return [(F, J), (far, None)]
+
+    def jacobian_action(self, q, step, dq):
+        """(dF/dq) dq of the far pairs (block 1), per charged node (N per unit of dq); block 0 is in COO."""
+        x = self.scene.positions(q)[self.nodes]
+        d = dq[self.node_stencils]
+        return [None, far_action(x, self.charge, self.thread, self.along, self.near_same,
+                                 self.near_across, self.k_e, np.ascontiguousarray(d))]
 
 
 @hookimpl

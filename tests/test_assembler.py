@@ -1,16 +1,19 @@
 """The assembled (scaled) Jacobian is the derivative of the assembled residual, fixed DOFs left out."""
 
 import numpy as np
+import pytest
 
 from gossamer import case_from_dict
 from gossamer.simulation import Simulation
 from gossamer.testing import perturbed_states, step_context
 
 
-def test_assembled_jacobian_matches_central_differences_of_the_residual():
+@pytest.mark.parametrize("coulomb", ["exact", "matrix_free"])
+def test_assembled_jacobian_matches_central_differences_of_the_residual(coulomb):
     raw = {"threads": {"count": 2, "nodes": 5, "length": 0.05}, "air": {"velocity": [0.0, 0.01, 0.02]},
            "charge": {"total": 2e-9, "distribution": "uniform"}, "field": {"model": "morley"},
-           "constraints": {"fixed_nodes": [3], "fixed_twist": [1]}}
+           "constraints": {"fixed_nodes": [3], "fixed_twist": [1]},
+           "plugins": {"coulomb": {"jacobian": coulomb, "near_nodes": 1, "near_across": -1}}}
     sim = Simulation(case_from_dict(raw), echo=False)
     assembler, scene = sim.assembler, sim.scene
     q = perturbed_states(scene, "twisted", seed=4)
@@ -26,5 +29,9 @@ def test_assembled_jacobian_matches_central_differences_of_the_residual():
     minus = assembler.residual(assembler.full_state(-h * d, q), step)
     fd = (plus - minus) / (2 * h)
     # Central differences: O(h^2) truncation, round-off ~eps |R| / h; 1e-6 relative is ample.
-    assert np.linalg.norm(J @ d - fd) < 1e-6 * np.linalg.norm(fd)
+    Jd = J @ d
+    if sim.assembler.matrix_free:  # the COO part alone misses the far pairs; with the action it is exact
+        assert np.linalg.norm(Jd - fd) > 1e-3 * np.linalg.norm(fd)
+        Jd = Jd + assembler.jacobian_action(q, step, d)
+    assert np.linalg.norm(Jd - fd) < 1e-6 * np.linalg.norm(fd)
     np.testing.assert_allclose(residual, assembler.residual(q, step), rtol=0, atol=1e-12 * np.abs(residual).max())

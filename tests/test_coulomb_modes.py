@@ -1,0 +1,115 @@
+"""Coulomb's Jacobian modes: near/far split, compiled all-pairs kernels, matrix-free action.
+
+The residual is the same in every mode (the all-pairs sum); only what the
+Newton solve sees of the Jacobian differs. Tolerances: forces from the
+compiled kernels and from the pair arrays are the same sums in another order,
+so they agree to ~1e3 eps of the largest force (rtol 1e-12 of the scale);
+the Jacobian checks use check_term's finite-difference and Taylor tests
+(see tests/test_forces.py for their tolerances).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from gossamer import RunFailure, StepContext, case_from_dict
+from gossamer.simulation import Simulation
+from gossamer.testing import check_term, perturbed_states, scene_for, step_context, term_force
+from gossamer_plugins.coulomb import Coulomb, along_threads, coulomb_nodes, near_pairs
+from gossamer_plugins.coulomb_kernels import is_near
+
+SPLIT = {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 0}
+
+
+def case(count=3, nodes=8, spider=False, distribution="uniform", length=0.05):
+    return {"threads": {"count": count, "nodes": nodes, "length": length, "spacing": 5e-3},
+            "charge": {"total": 2e-9, "distribution": distribution, "spider_in_coulomb": spider},
+            "field": {"model": "uniform"}}
+
+
+@pytest.mark.parametrize("near_same, near_across", [(0, -1), (1, 0), (3, 2), (0, 4)])
+@pytest.mark.parametrize("spider", [False, True])
+def test_near_pairs_are_exactly_the_pairs_the_kernels_skip(near_same, near_across, spider):
+    scene = scene_for(case(count=4, nodes=6, spider=spider))
+    nodes = coulomb_nodes(scene)
+    thread, along = scene.node_thread[nodes].astype(np.int64), along_threads(scene, nodes).astype(np.int64)
+    brute = {(a, b) for a, b in itertools.combinations(range(nodes.size), 2)
+             if is_near.py_func(thread, along, a, b, near_same, near_across)}
+    found = near_pairs(thread, along, near_same, near_across)
+    assert len(found) == len(brute)  # no pair twice
+    assert set(map(tuple, found.tolist())) == brute
+
+
+@pytest.mark.parametrize("spider", [False, True])
+@pytest.mark.parametrize("mode", ["matrix_free", "near"])
+def test_every_mode_gives_the_all_pairs_force(mode, spider):
+    scene = scene_for(case(spider=spider))
+    q = perturbed_states(scene, "twisted", seed=3)
+    step = step_context(scene, q)
+    exact = term_force(Coulomb(scene, {"jacobian": "exact"}), q, step)
+    split = Coulomb(scene, {**SPLIT, "jacobian": mode})
+    assert 0 < split.n_near < Coulomb(scene, {"jacobian": "exact"}).n_near  # far pairs left the pair block
+    np.testing.assert_allclose(term_force(split, q, step), exact, rtol=0, atol=1e-12 * np.abs(exact).max())
+
+
+@pytest.mark.parametrize("spider", [False, True])
+def test_matrix_free_jacobian_passes_the_finite_difference_check(spider):
+    check_term(Coulomb, case(spider=spider), config=SPLIT)
+
+
+def test_the_check_sees_the_far_pairs_missing_from_the_near_jacobian():
+    with pytest.raises(AssertionError, match="block 1 FD error 1.00e\\+00"):
+        check_term(Coulomb, case(), config={**SPLIT, "jacobian": "near"})
+
+
+def test_auto_switches_to_matrix_free_above_100_charged_nodes():
+    small = Coulomb(scene_for(case(count=2, nodes=50, length=0.5)))
+    large = Coulomb(scene_for(case(count=3, nodes=50, length=0.5)))
+    assert (small.mode, small.has_action) == ("exact", False)
+    assert (large.mode, large.has_action) == ("matrix_free", True)
+
+
+def test_far_pairs_closer_than_min_distance_are_refused():
+    scene = scene_for(case())
+    term = Coulomb(scene, {**SPLIT, "min_distance": 1e-3})
+    q = scene.q0.copy()
+    step = StepContext(t_old=0.5, dt=0.01, q_old=q.copy(), v_old=np.zeros_like(q))
+    a, b = 1, scene.nodes_per_thread + 6          # thread 0 position 0, thread 1 position 5: a far pair
+    assert not is_near.py_func(term.thread, term.along, a - 1, b - 1, 1, 0)
+    scene.positions(q)[b] = scene.positions(q)[a] + [0.0, 4e-4, 0.0]
+    with pytest.raises(RunFailure, match=rf"nodes {a} .* {b} .*0.0004 m apart .*t = 0\.51"):
+        term.evaluate(q, step, jacobian=False)
+
+
+def run(mode, ftol=1e-10):
+    raw = {"threads": {"count": 3, "nodes": 30, "length": 0.5},
+           "charge": {"total": 7.5e-9, "distribution": "uniform"}, "air": {}, "field": {"model": "morley"},
+           "time": {"t_end": 0.3}, "solver": {"ftol": ftol}, "output": {"vtk": False, "progress": 0.0},
+           "plugins": {"coulomb": {"jacobian": mode}}}
+    sim = Simulation(case_from_dict(raw), echo=False)
+    summary = sim.run()
+    assert summary["status"] == "finished", summary["message"]
+    return sim, summary
+
+
+@pytest.mark.slow
+def test_newton_krylov_and_inexact_newton_reach_the_exact_newton_states():
+    sim, exact = run("exact")
+    n3 = 3 * sim.scene.n_nodes
+    q_exact = sim.integrator.q[:n3].copy()
+    for mode in ("matrix_free", "near"):
+        other_sim, other = run(mode)
+        # Same residual, same tolerance: the states differ by what the tolerance allows. The spider's
+        # weight is 1e-5 N and the softest stiffness here ~1e-6 N/m (drag / dt), so ftol = 1e-10 moves
+        # nodes by < 1e-9 m per step; over ~40 steps the paths agree to ~1e-7 m.
+        assert np.max(np.abs(other_sim.integrator.q[:n3] - q_exact)) < 1e-6, mode
+        assert other["steps"] == exact["steps"], mode
+        if mode == "matrix_free":
+            # The exact Jacobian, applied matrix-free: Newton's iterations are exact Newton's.
+            assert abs(other["newton_iterations"] - exact["newton_iterations"]) <= 2
+            assert other["linear_iterations"] > other["newton_iterations"]  # GMRES did work
+        else:  # inexact Newton: a few more iterations, never many more
+            assert exact["newton_iterations"] <= other["newton_iterations"] <= 2 * exact["newton_iterations"]
