@@ -9,12 +9,18 @@ force is the exact gradient of the energy with frames carried that way
 (``der_kernels.transport_correction``), so at a state whose frames are
 adapted the Hessian is its exact derivative. The junction at the spider
 carries no bending or twisting (paper, Sec. II B).
+
+``evaluate`` and ``frames`` run the compiled kernels of ``der_compiled``;
+``evaluate_reference`` and ``frames_reference`` are the vectorised numpy
+forms of the same quantities (``der_kernels``), kept as the reference the
+tests compare against.
 """
 
 import numpy as np
 
 from gossamer import ForceTerm, Key, hookimpl
 
+from . import der_compiled as dc
 from . import der_kernels as der
 
 
@@ -48,6 +54,7 @@ class ElasticRod(ForceTerm):
             scene.node_dofs(nodes[:, 1]), scene.twist_dofs(pair[:, 1])[:, None],
             scene.node_dofs(nodes[:, 2])], axis=1)
         self.bend_nodes = nodes
+        self.twist_bar = np.zeros(len(nodes))
         self.l_k = 0.5 * (self.rest[self.e_idx] + self.rest[self.f_idx])
         self.kappa_bar = np.zeros((len(nodes), 2))
         if not self.config["twist"]:
@@ -65,7 +72,12 @@ class ElasticRod(ForceTerm):
         return e / np.linalg.norm(e, axis=1, keepdims=True)
 
     def frames(self, q):
-        """Reference frames transported in time to q, material frames and reference twist."""
+        """Reference frames transported in time to q, material frames and reference twist (compiled)."""
+        return dc.rod_frames(np.ascontiguousarray(self.scene.positions(q)), np.ascontiguousarray(self.scene.thetas(q)),
+                             self.scene.edge_nodes, self.a1, self.tangent, self.e_idx, self.f_idx, self.ref_twist)
+
+    def frames_reference(self, q):
+        """Reference frames transported in time to q, material frames and reference twist (numpy)."""
         t = self.tangents(q)
         a1 = der.parallel_transport(self.a1, self.tangent, t)
         a1 -= np.sum(a1 * t, axis=1, keepdims=True) * t
@@ -80,11 +92,23 @@ class ElasticRod(ForceTerm):
         return [self.stretch_dofs, self.bend_dofs]
 
     def evaluate(self, q, step, jacobian=True):
+        x = np.ascontiguousarray(self.scene.positions(q))
+        theta = np.ascontiguousarray(self.scene.thetas(q))
+        t, a1, m1, m2, ref_twist = dc.rod_frames(x, theta, self.scene.edge_nodes, self.a1, self.tangent,
+                                                 self.e_idx, self.f_idx, self.ref_twist)
+        self._trial = (q, t, a1, ref_twist)
+        F_s, J_s = dc.stretch_forces(x, self.scene.edge_nodes, self.rest, self.EA, jacobian)
+        F_b, J_b = dc.bend_twist_forces(x, theta, self.bend_nodes, self.e_idx, self.f_idx, m1, m2, ref_twist,
+                                        self.tangent, self.kappa_bar, self.twist_bar, self.l_k, self.EI, self.GJ,
+                                        self.config["bending"], self.config["twist"], jacobian)
+        return [(F_s, J_s if jacobian else None), (F_b, J_b if jacobian else None)]
+
+    def evaluate_reference(self, q, step, jacobian=True):
+        """``evaluate`` by the vectorised numpy kernels (der_kernels): the reference of the tests."""
         x = self.scene.positions(q)
         edges = self.scene.edge_nodes
         _, grad_s, hess_s = der.stretch(x[edges[:, 0]], x[edges[:, 1]], self.rest, self.EA)
-        t, a1, m1, m2, ref_twist = self.frames(q)
-        self._trial = (q, t, a1, ref_twist)
+        t, a1, m1, m2, ref_twist = self.frames_reference(q)
         n = self.bend_nodes
         x0, x1, x2 = x[n[:, 0]], x[n[:, 1]], x[n[:, 2]]
         grad_b = np.zeros((len(n), 11))
@@ -97,7 +121,7 @@ class ElasticRod(ForceTerm):
         if self.config["twist"]:
             theta = self.scene.thetas(q)
             _, g, h = der.twist(x0, x1, x2, theta[self.e_idx], theta[self.f_idx], ref_twist,
-                                np.zeros(len(n)), self.l_k, self.GJ)
+                                self.twist_bar, self.l_k, self.GJ)
             grad_b += g
             hess_b += h
         grad_b = der.transport_correction(grad_b, x0, x1, x2, self.tangent[self.e_idx], self.tangent[self.f_idx])
@@ -116,6 +140,12 @@ class ElasticRod(ForceTerm):
 
 def initial_frames(scene, tangent):
     """Reference directors a1 with zero reference twist: space-parallel transport along each thread."""
+    first = np.arange(scene.n_threads) * scene.nodes_per_thread
+    return dc.initial_directors(np.ascontiguousarray(tangent, dtype=float), first, scene.nodes_per_thread)
+
+
+def initial_frames_reference(scene, tangent):
+    """``initial_frames`` by numpy, one vectorised transport per position along the threads."""
     a1 = np.empty_like(tangent)
     n_per = scene.nodes_per_thread
     first = np.arange(scene.n_threads) * n_per

@@ -12,11 +12,17 @@ whole length l_t, besides the Stokes drag of the body; ``include_spider =
 false`` leaves those half edges undragged (an O(1/N_t) deficit). The Jacobian is exact, including dt_k/dx of
 the neighbours; with ``lagged_tangent`` the tangents come from q_old, the force
 is linear in q and its (exact) Jacobian is the velocity part alone.
+
+``evaluate`` runs the compiled kernel ``der_compiled.rft_forces``, one fused
+loop per block; ``evaluate_reference`` is the vectorised numpy form it is
+tested against.
 """
 
 import numpy as np
 
 from gossamer import ForceTerm, Key, hookimpl
+
+from . import der_compiled as dc
 
 
 class RFTDrag(ForceTerm):
@@ -60,6 +66,11 @@ class RFTDrag(ForceTerm):
             self.blocks.append((np.concatenate(([0], first))[None, :], 0,
                                 [(j + 1, 0) for j in range(first.size)]))
         self.dl = [scene.voronoi_length[nodes[:, slot]] for nodes, slot, _ in self.blocks]
+        # Per block for the compiled kernel: contiguous node table, head and tail slots of its edges.
+        self._compiled = [(np.ascontiguousarray(nodes, dtype=np.int64), slot,
+                           np.array([h for h, _ in edges], dtype=np.int64),
+                           np.array([t for _, t in edges], dtype=np.int64), np.ascontiguousarray(dl, dtype=float))
+                          for (nodes, slot, edges), dl in zip(self.blocks, self.dl)]
 
     def stencils(self):
         return [self.scene.node_dofs(nodes).reshape(len(nodes), -1) for nodes, _, _ in self.blocks]
@@ -85,6 +96,19 @@ class RFTDrag(ForceTerm):
         return t, np.einsum("nab,njbc,js->nasc", P, A, G)
 
     def evaluate(self, q, step, jacobian=True):
+        x = np.ascontiguousarray(self.scene.positions(q))
+        x_old = np.ascontiguousarray(self.scene.positions(step.q_old))
+        lagged = self.config["lagged_tangent"]
+        d_eta = self.eta_par - self.eta_perp
+        out = []
+        for nodes, c, heads, tails, dl in self._compiled:
+            F, J = dc.rft_forces(x, x_old, x_old if lagged else x, nodes, c, heads, tails, dl, float(step.dt),
+                                 self.u_air, self.eta_perp, d_eta, not lagged, jacobian)
+            out.append((F, J if jacobian else None))
+        return out
+
+    def evaluate_reference(self, q, step, jacobian=True):
+        """``evaluate`` in vectorised numpy: the reference of the tests."""
         x, x_old = self.scene.positions(q), self.scene.positions(step.q_old)
         lagged = self.config["lagged_tangent"]
         d_eta = self.eta_par - self.eta_perp
