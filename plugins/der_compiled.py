@@ -85,7 +85,7 @@ def _skew(w, r, i, j):
     return w[r, k]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _first_director(t):
     """a1 of der_kernels.frames_from_tangents: the axis least aligned with t, made normal to t."""
     k = 0
@@ -99,7 +99,7 @@ def _first_director(t):
     return _div(p, math.sqrt(_dot(p, p)))
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _transport(u, t1, t2):
     """Parallel transport of u from unit tangent t1 to t2 (der_kernels.parallel_transport).
 
@@ -231,7 +231,7 @@ _Y1 = np.array([0, 1, 2, 3, 4, 5, 6, 7, 4, 5, 6], dtype=np.int64)
 _C1 = np.array([0.0, 0.0, 0.0, 0.0, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _mixed(h, col, m, kb_m, te, tf, w, chi, ne, nf):
     """Column ``col`` (a twist angle) of a curvature Hessian: d2 kappa/(d edge d theta), m of that edge.
 
@@ -267,7 +267,7 @@ def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_r
     F = np.empty((n, 11))
     J = np.empty((n if jacobian else 0, 11, 11))
     g1, g2, gt, gy = np.zeros(8), np.zeros(8), np.zeros(8), np.zeros(8)
-    h1, h2, ht, hy = np.zeros((8, 8)), np.zeros((8, 8)), np.zeros((8, 8)), np.zeros((8, 8))
+    hb, ht, hy = np.zeros((8, 8)), np.zeros((8, 8)), np.zeros((8, 8))
     grad = np.empty(11)
     w = np.empty((16, 3))  # rows: tt, te, tf, kb, cross products, frames, scratch
     for k in range(n):
@@ -314,43 +314,42 @@ def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_r
                     w[4, i], w[5, i], w[6, i], w[7, i] = tf_d2t[i], te_d2t[i], tf_d1t[i], te_d1t[i]
                     w[8, i], w[9, i], w[10, i], w[11, i] = m1e[i], m2e[i], m1f[i], m2f[i]
                     w[12, i], w[13, i] = d1t[i], d2t[i]
+                # hb = d1 h1 + d2 h2 (the curvature Hessians weighted by the curvature errors).
                 ie2, if2, ief = 1.0 / ne2, 1.0 / nf2, 1.0 / nef
-                a1e, a1f, a1x = 2.0 * k1 * ie2, 2.0 * k1 * if2, 2.0 * k1 * ief
-                a2e, a2f, a2x = 2.0 * k2 * ie2, 2.0 * k2 * if2, 2.0 * k2 * ief
-                p1e, p1f, p1x = k1 / chi * ie2, k1 / chi * if2, k1 / chi * ief
-                p2e, p2f, p2x = k2 / chi * ie2, k2 / chi * if2, k2 / chi * ief
-                qe, qf = 0.25 * ie2, 0.25 * if2
+                ae = 2.0 * (d1 * k1 + d2 * k2) * ie2
+                af = 2.0 * (d1 * k1 + d2 * k2) * if2
+                ax = 2.0 * (d1 * k1 + d2 * k2) * ief
+                pe_, pf_, px_ = (d1 * k1 + d2 * k2) / chi * ie2, (d1 * k1 + d2 * k2) / chi * if2, (d1 * k1 + d2 * k2) / chi * ief
+                b1e, b2e, b1f, b2f, b1x, b2x = d1 * ie2, d2 * ie2, d1 * if2, d2 * if2, d1 * ief, d2 * ief
+                q1e, q2e, q1f, q2f = 0.25 * d1 * ie2, 0.25 * d2 * ie2, 0.25 * d1 * if2, 0.25 * d2 * if2
                 for i in range(3):
                     tti, tei, tfi, kbi = w[0, i], w[1, i], w[2, i], w[3, i]
                     for j in range(3):
                         d = 1.0 if i == j else 0.0
                         ttj, tej, tfj, kbj = w[0, j], w[1, j], w[2, j], w[3, j]
                         ttij = tti * ttj
-                        pe = d - tei * tej
-                        pf = d - tfi * tfj
-                        tetf = d + tei * tfj
-                        h1[i, j] = (a1e * ttij - (w[4, i] * ttj + tti * w[4, j]) * ie2 - p1e * pe
-                                    + (kbi * w[9, j] + w[9, i] * kbj) * qe)
-                        h1[4 + i, 4 + j] = (a1f * ttij + (w[5, i] * ttj + tti * w[5, j]) * if2 - p1f * pf
-                                            + (kbi * w[11, j] + w[11, i] * kbj) * qf)
-                        h1[i, 4 + j] = (-p1x * tetf + a1x * ttij
-                                        + (-w[4, i] * ttj + tti * w[5, j] - _skew(w, 13, i, j)) * ief)
-                        h2[i, j] = (a2e * ttij + (w[6, i] * ttj + tti * w[6, j]) * ie2 - p2e * pe
-                                    - (kbi * w[8, j] + w[8, i] * kbj) * qe)
-                        h2[4 + i, 4 + j] = (a2f * ttij - (w[7, i] * ttj + tti * w[7, j]) * if2 - p2f * pf
-                                            - (kbi * w[10, j] + w[10, i] * kbj) * qf)
-                        h2[i, 4 + j] = (-p2x * tetf + a2x * ttij
-                                        + (w[6, i] * ttj - tti * w[7, j] + _skew(w, 12, i, j)) * ief)
+                        # Same-edge blocks symmetrised (the holonomy of time-parallel transport cancels).
+                        hb[i, j] = (ae * ttij - pe_ * (d - tei * tej)
+                                    - (w[4, i] * ttj + tti * w[4, j]) * b1e + (w[6, i] * ttj + tti * w[6, j]) * b2e
+                                    + (kbi * w[9, j] + w[9, i] * kbj) * q1e - (kbi * w[8, j] + w[8, i] * kbj) * q2e)
+                        hb[4 + i, 4 + j] = (af * ttij - pf_ * (d - tfi * tfj)
+                                            + (w[5, i] * ttj + tti * w[5, j]) * b1f
+                                            - (w[7, i] * ttj + tti * w[7, j]) * b2f
+                                            + (kbi * w[11, j] + w[11, i] * kbj) * q1f
+                                            - (kbi * w[10, j] + w[10, i] * kbj) * q2f)
+                        hb[i, 4 + j] = (ax * ttij - px_ * (d + tei * tfj)
+                                        + (-w[4, i] * ttj + tti * w[5, j] - _skew(w, 13, i, j)) * b1x
+                                        + (w[6, i] * ttj - tti * w[7, j] + _skew(w, 12, i, j)) * b2x)
                 for i in range(3):
                     for j in range(3):
-                        h1[4 + j, i] = h1[i, 4 + j]
-                        h2[4 + j, i] = h2[i, 4 + j]
-                h1[3, 3], h1[7, 7] = -0.5 * kb_m2e, -0.5 * kb_m2f
-                h2[3, 3], h2[7, 7] = 0.5 * kb_m1e, 0.5 * kb_m1f
-                _mixed(h1, 3, m1e, kb_m1e, te, tf, w, chi, ne, nf)
-                _mixed(h1, 7, m1f, kb_m1f, te, tf, w, chi, ne, nf)
-                _mixed(h2, 3, m2e, kb_m2e, te, tf, w, chi, ne, nf)
-                _mixed(h2, 7, m2f, kb_m2f, te, tf, w, chi, ne, nf)
+                        hb[4 + j, i] = hb[i, 4 + j]
+                hb[3, 3] = -0.5 * d1 * kb_m2e + 0.5 * d2 * kb_m1e
+                hb[7, 7] = -0.5 * d1 * kb_m2f + 0.5 * d2 * kb_m1f
+                # The mixed columns are linear in the frame vector m: weight it.
+                me = (d1 * m1e[0] + d2 * m2e[0], d1 * m1e[1] + d2 * m2e[1], d1 * m1e[2] + d2 * m2e[2])
+                mf = (d1 * m1f[0] + d2 * m2f[0], d1 * m1f[1] + d2 * m2f[1], d1 * m1f[2] + d2 * m2f[2])
+                _mixed(hb, 3, me, d1 * kb_m1e + d2 * kb_m2e, te, tf, w, chi, ne, nf)
+                _mixed(hb, 7, mf, d1 * kb_m1f + d2 * kb_m2f, te, tf, w, chi, ne, nf)
         if twisting:
             # tau = theta_f - theta_e + m_ref; d m_ref/de = kb/(2|e|), d m_ref/df = kb/(2|f|).
             dtau = theta[f] - theta[e] + ref_twist[k] - twist_bar[k]
@@ -396,7 +395,7 @@ def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_r
         if bending:
             for a in range(8):
                 for b in range(8):
-                    hy[a, b] = sb * (g1[a] * g1[b] + g2[a] * g2[b] + d1 * h1[a, b] + d2 * h2[a, b])
+                    hy[a, b] = sb * (g1[a] * g1[b] + g2[a] * g2[b] + hb[a, b])
         if twisting:
             for a in range(8):
                 for b in range(8):

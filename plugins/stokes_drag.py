@@ -27,17 +27,17 @@ class StokesDrag(ForceTerm):
         self.coefficient = 6.0 * np.pi * air["viscosity"] * scene.case["spider"]["radius"]  # N s/m
         self.u_air = np.asarray(air["velocity"], dtype=float)
         self.dofs = scene.node_dofs([0])  # (1, 3)
+        self._x0 = slice(int(self.dofs[0, 0]), int(self.dofs[0, 0]) + 3)  # the spider's DOFs are consecutive
+        self._minus_eye = -np.eye(3)[None]
 
     def stencils(self):
         return [self.dofs]
 
     def evaluate(self, q, step, jacobian=True):
-        idx = self.dofs
-        v = (q[idx] - step.q_old[idx]) / step.dt - self.u_air
-        F = -self.coefficient * v
-        J = None
-        if jacobian:
-            J = np.broadcast_to(-self.coefficient / step.dt * np.eye(3), (1, 3, 3)).copy()
+        x0 = self._x0
+        v = (q[x0] - step.q_old[x0]) / step.dt - self.u_air
+        F = (-self.coefficient * v)[None, :]
+        J = self._minus_eye * (self.coefficient / step.dt) if jacobian else None
         return [(F, J)]
 
 
