@@ -108,6 +108,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "grow_after": Key("int", 10, "-", "paper rule: good steps before dt grows", at_least(1)),
         "factor": Key("float", 10.0, "-", "paper rule: factor dt shrinks and grows by", at_least(1.0001)),
         "target_iterations": Key("int", 4, "-", "newton rule: Newton iterations aimed for per step", at_least(1)),
+        "mode": Key("str", "march", "-", "march: time steps to t_end; terminal: solve for the steady terminal "
+                    "state in the far field directly ([terminal], docs/terminal.md)", None, ("march", "terminal")),
     },
     "solver": {
         "ftol": Key("float", 1.0e-8, "-", "residual tolerance relative to the reference force (spider weight)", positive),
@@ -125,6 +127,20 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "steady_window": Key("float", 0.2, "s", "v_z must stay in its band this long to count as steady", positive),
         "steady_rtol": Key("float", 1e-3, "-", "relative band of v_z for the steady state", positive),
     },
+    "terminal": {
+        "tolerance": Key("float", 1e-9, "-", "terminal mode: converged when every node's velocity equals the "
+                         "spider's, and the spider's changed over the last step, to this fraction of |v_spider|",
+                         positive),
+        "max_steps": Key("int", 200, "-", "terminal mode: pseudo-time steps (accepted and rejected) before the "
+                         "solve gives up", at_least(1)),
+        "growth_max": Key("float", 10.0, "-", "terminal mode: largest factor the pseudo-time step grows by "
+                          "per step (from time.dt_initial; dt x res_old/res_new, at least x2 after an easy step)", at_least(1.0001)),
+        "dt_max": Key("float", 1e4, "s", "terminal mode: largest pseudo-time step", positive),
+        "stability": Key("bool", True, "-", "terminal mode: check the state's slowest modes for stability and "
+                         "leave an unstable state along its unstable mode"),
+        "escapes": Key("int", 3, "-", "terminal mode: unstable states left before the solve stops at one "
+                       "(reported unstable)", at_least(0)),
+    },
     "constraints": {
         "fixed_nodes": Key("ints", [], "-", "node indices held at their initial position (0 is the spider)"),
         "fixed_twist": Key("ints", [], "-", "edge indices whose twist angle is held at zero"),
@@ -135,7 +151,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
 }
 
-ALWAYS_PRESENT = ("spider", "threads", "gravity", "time", "solver", "output", "constraints", "plugins")
+ALWAYS_PRESENT = ("spider", "threads", "gravity", "time", "solver", "output", "terminal", "constraints", "plugins")
 OPTIONAL_PHYSICS = ("charge", "air", "field")
 # Tables whose keys are checked later, against the plugin that owns them.
 OPEN_TABLES = {("field",), ("plugins",), ("solver", "petsc")}
@@ -164,7 +180,16 @@ class Case:
 
 
 def case_id(data: dict[str, Any]) -> str:
-    """Stable 12-hex id from the resolved parameters (order-independent)."""
+    """Stable 12-hex id from the resolved parameters (order-independent).
+
+    A time-marched case (``time.mode = "march"``) leaves ``time.mode`` and
+    ``[terminal]`` out: they do not change its result, and the ids of the cases
+    run before they existed stay valid (campaign tables, checkpoints).
+    """
+    if data.get("time", {}).get("mode", "march") == "march":
+        data = {k: v for k, v in data.items() if k != "terminal"}
+        if "time" in data:
+            data["time"] = {k: v for k, v in data["time"].items() if k != "mode"}
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 

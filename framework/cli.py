@@ -24,10 +24,18 @@ def cmd_run(args) -> int:
     out = Path(args.out) if args.out else default_out_dir(args.case)
     simulation = Simulation(case, out, echo=not args.quiet)
     summary = simulation.run(resume=args.resume)
-    print(f"{summary['status']}: t={summary['t_end']:.6g} s in {summary['steps']} steps "
-          f"({summary['rejected_steps']} rejected, {summary['newton_iterations']} Newton iterations), "
-          f"wall {summary['wall_time']:.2f} s; spider z={summary['final_position'][2]:.6g} m, "
-          f"vz={summary['final_velocity'][2]:.6g} m/s -> {out}")
+    if summary.get("mode") == "terminal":
+        v_bar = summary["v_bar"]
+        print(f"{summary['status']}: terminal state in {summary['steps']} pseudo-time steps "
+              f"({summary['rejected_steps']} rejected, {summary['newton_iterations']} Newton iterations), "
+              f"wall {summary['wall_time']:.2f} s; vz={summary['final_velocity'][2]:.9g} m/s"
+              + (f", v_bar={v_bar:.6g}" if v_bar is not None else "")
+              + f", tip spread {summary['tip_spread']:.6g} l_t -> {out}")
+    else:
+        print(f"{summary['status']}: t={summary['t_end']:.6g} s in {summary['steps']} steps "
+              f"({summary['rejected_steps']} rejected, {summary['newton_iterations']} Newton iterations), "
+              f"wall {summary['wall_time']:.2f} s; spider z={summary['final_position'][2]:.6g} m, "
+              f"vz={summary['final_velocity'][2]:.6g} m/s -> {out}")
     if args.render:
         from .render import render_run
 

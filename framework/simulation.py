@@ -89,8 +89,18 @@ class Simulation:
         self.manager = manager or plugin_manager()
         self.registry = build_registry(self.manager)
         field_model = build_field(case, self.registry)
+        self.mode = case["time"]["mode"]
+        if self.mode == "terminal":  # the far field, uniform: every term is translation invariant
+            from .terminal import check_case, far_field_model
+
+            check_case(case)
+            field_model = far_field_model(case, self.registry, field_model)
         self.scene = build_scene(case, field_model)
         self.terms, self.left_out = select_terms(self.scene, case, self.registry)
+        if self.mode == "terminal":
+            from .terminal import check_terms
+
+            check_terms(self.terms, case)
         self.assembler = Assembler(self.scene, self.terms)
         self.solver = NewtonSolver(self.assembler, case["solver"])
         self.integrator = Integrator(self.scene, self.assembler, self.solver, self.terms,
@@ -132,14 +142,19 @@ class Simulation:
         n3 = 3 * self.scene.n_nodes
         return {name: float(f[2:n3:3].sum()) for name, f in forces.items()}
 
-    def observables(self, times, vz, dt_last, shape: ShapeTracker) -> dict:
-        """Steady state, normalised quantities and shape figures for summary.json."""
+    def observables(self, times, vz, dt_last, shape: ShapeTracker, steady: dict | None = None) -> dict:
+        """Steady state, normalised quantities and shape figures for summary.json.
+
+        ``steady`` (steady, terminal_velocity, steady_time) replaces the judgement of
+        the track (times, vz) when the caller knows it (the terminal solve).
+        """
         case = self.case
         E0 = self.scene.field_model.far_field() if self.scene.field_model is not None else None
         norm = normalised_quantities(case, E0)
         v_floor = 1e-3 * abs(norm["v_char"]) if norm["v_char"] else 1e-6
-        out = steady_state(np.asarray(times), np.asarray(vz), case["output"]["steady_window"],
-                           case["output"]["steady_rtol"], v_floor)
+        out = dict(steady) if steady is not None else steady_state(
+            np.asarray(times), np.asarray(vz), case["output"]["steady_window"], case["output"]["steady_rtol"],
+            v_floor)
         v_char = norm.pop("v_char")
         out["v_bar"] = out["terminal_velocity"] / v_char if v_char and out["terminal_velocity"] is not None else None
         out.update(norm)
@@ -147,10 +162,11 @@ class Simulation:
         out["warnings"] = []
         touching = 2.0 * case["threads"]["radius"]
         if out["min_thread_distance"] is not None and out["min_thread_distance"] < touching:
+            when = ("in the terminal state" if out["min_thread_distance_time"] is None
+                    else f"at t={out['min_thread_distance_time']:.6g} s")
             out["warnings"].append(
-                f"nodes of two threads came {out['min_thread_distance']:.3g} m apart at "
-                f"t={out['min_thread_distance_time']:.6g} s, closer than two thread radii ({touching:g} m): "
-                f"the threads touched (the model has no contact)")
+                f"nodes of two threads came {out['min_thread_distance']:.3g} m apart {when}, closer than two "
+                f"thread radii ({touching:g} m): the threads touched (the model has no contact)")
         try:
             balance = self.force_balance(dt_last)
         except (PluginError, RunFailure):  # the run already failed on this term; keep the summary
@@ -159,12 +175,25 @@ class Simulation:
         out["force_imbalance"] = abs(sum(balance.values())) / self.scene.reference_force if balance else None
         return out
 
+    def step_done(self, record) -> None:
+        """Tell the ``gossamer_step_done`` observers about the step just accepted."""
+        if self.observers:
+            integ = self.integrator
+            self.manager.hook.gossamer_step_done(event=StepEvent(
+                integ.t, record.dt, record.iterations, integ.q, integ.v, self.scene))
+
     def run(self, resume: bool = False) -> dict:
         """March to t_end, writing output as it goes; returns the summary.
 
         With ``resume``, a run directory's checkpoint (written at every frame) is
         loaded and the run continues from it exactly as if never interrupted.
+        With ``time.mode = "terminal"`` the terminal state is solved for instead
+        (``gossamer.terminal.run_terminal``; no checkpoint, ``resume`` starts afresh).
         """
+        if self.mode == "terminal":
+            from .terminal import run_terminal
+
+            return run_terminal(self)
         case, scene, integ = self.case, self.scene, self.integrator
         t_end, every = case["time"]["t_end"], case["output"]["every"]
         out = self.out_dir
@@ -207,9 +236,7 @@ class Simulation:
                                   record.residual, len(rejected))
                 if out is not None and integ.t >= p.next_frame * (1 - 1e-9):
                     frame()
-                if self.observers:
-                    self.manager.hook.gossamer_step_done(event=StepEvent(
-                        integ.t, record.dt, record.iterations, integ.q, integ.v, scene))
+                self.step_done(record)
                 now = clock.perf_counter()
                 if progress_every and now - last_progress >= progress_every:
                     last_progress = now
@@ -228,6 +255,7 @@ class Simulation:
         summary = {
             "status": status,
             "message": message,
+            "mode": "march",
             "case_id": case.case_id,
             "plugins": [t.name for t in self.terms],
             "left_out": self.left_out,

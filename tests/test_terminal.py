@@ -1,0 +1,218 @@
+"""The direct terminal-state solve (time.mode = "terminal", gossamer.terminal; docs/terminal.md)."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from gossamer import CaseError, ForceTerm, case_from_dict, hookimpl, load_case
+from gossamer.cli import main as cli_main
+from gossamer.io.vtk import read_collection
+from gossamer.plugins import plugin_manager
+from gossamer.simulation import Simulation
+from tiny import tiny_case
+
+MU, R_T, RHO, L_T, M_S, R_S, Q_S, G = 18.37e-6, 300e-9, 1200.0, 0.5, 1e-6, 1e-3, 3e-12, 9.81
+QUIET = {"vtk": False, "progress": 0.0}
+
+
+def eta_parallel(length=L_T):
+    return 2 * np.pi * MU / (np.log(length / R_T) - 0.5)
+
+
+def raw_case(field, charge=1.5e-9, distribution="tip", count=1, nodes=100, mode="terminal", **sections):
+    raw = {"threads": {"count": count, "nodes": nodes, "length": L_T},
+           "charge": {"total": charge, "distribution": distribution},
+           "air": {}, "field": field, "time": {"mode": mode}, "output": dict(QUIET)}
+    for name, values in sections.items():
+        raw.setdefault(name, {}).update(values)
+    return raw
+
+
+def solve(raw, out=None, manager=None):
+    sim = Simulation(case_from_dict(raw), out, manager=manager, echo=False)
+    return sim, sim.run()
+
+
+@pytest.mark.parametrize("field, E0", [({"model": "uniform", "E0": 1.0e4}, 1.0e4),
+                                       ({"model": "morley"}, 7.41e3)])
+@pytest.mark.parametrize("distribution", ["tip", "uniform"])
+def test_single_thread_terminal_velocity_is_the_closed_form(field, E0, distribution):
+    """One vertical thread: (Q_t + Q_s) E0 = (m_s + m_t) g + (eta_par l_t + 6 pi mu r_s) v_t, exactly
+    (each Voronoi length is dragged along the vertical tangent); the Morley case is solved in its
+    far field E0 = 7.41 kV/m. No transient is left, so the agreement is to the solve's tolerance."""
+    sim, summary = solve(raw_case(field, distribution=distribution))
+    assert summary["status"] == "finished", summary["message"]
+    m_t = RHO * np.pi * R_T ** 2 * L_T
+    v_t = ((1.5e-9 + Q_S) * E0 - (M_S + m_t) * G) / (eta_parallel() * L_T + 6 * np.pi * MU * R_S)
+    assert summary["terminal_velocity"] == pytest.approx(v_t, rel=1e-8)
+    assert summary["steady"] and summary["terminal"]["converged"]
+    assert summary["terminal"]["velocity_mismatch"] <= 1e-9
+    tips = sim.scene.positions(sim.integrator.q)[sim.scene.tip_nodes]
+    assert np.max(np.hypot(tips[:, 0], tips[:, 1])) < 1e-9  # the thread stays vertical
+    assert summary["tip_spread"] < 1e-9
+
+
+def march_reference(distribution, t_end):
+    """March two 20-node threads in the uniform far field from rest; summary and final state."""
+    raw = raw_case({"model": "uniform", "E0": 7.41e3}, 2.5e-9, distribution, count=2, nodes=20, mode="march",
+                   time={"t_end": t_end})
+    sim, summary = solve(raw)
+    assert summary["status"] == "finished", summary["message"]
+    return summary
+
+
+@pytest.mark.parametrize("distribution, t_end", [("tip", 4.0), ("uniform", 8.0)])
+def test_terminal_state_is_where_a_march_ends(distribution, t_end):
+    """Two threads, N_t = 20, Q_t = 2.5 nC: the terminal solve of the Morley case against a march in
+    its uniform far field, long enough that v_z is steady (checked by the march's own criterion)."""
+    march = march_reference(distribution, t_end)
+    assert march["steady"]
+    _, terminal = solve(raw_case({"model": "morley"}, 2.5e-9, distribution, count=2, nodes=20))
+    assert terminal["status"] == "finished", terminal["message"]
+    assert terminal["mode"] == "terminal" and march["mode"] == "march"
+    assert terminal["terminal_velocity"] == pytest.approx(march["terminal_velocity"], rel=1e-3)
+    assert terminal["tip_spread"] == pytest.approx(march["tip_spread"], rel=1e-2)
+    assert terminal["cone_half_angle"] == pytest.approx(march["cone_half_angle"], rel=1e-2)
+    for key in ("v_bar", "F_l_bar", "F_v_bar", "YI_bar", "E0", "W_s"):
+        assert terminal[key] == pytest.approx(march[key], rel=1e-3), key
+    # Every observable a march reports is in the terminal summary too.
+    assert set(march) <= set(terminal)
+    # The steady balance holds: the terms' z forces cancel (relative to the weight).
+    assert terminal["force_imbalance"] < 1e-6
+
+
+def test_summary_frame_and_table_written_by_gossamer_run(tmp_path, capsys):
+    """`gossamer run CASE --set time.mode="terminal"`: summary.json, case.toml, terminal.csv, one frame."""
+    case = tmp_path / "tiny.toml"
+    case.write_text(tiny_case(count=2, nodes=6))
+    out = tmp_path / "run"
+    assert cli_main(["run", str(case), "--out", str(out), "--quiet", "--set", 'time.mode="terminal"']) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert f"terminal state in {summary['steps']} pseudo-time steps" in capsys.readouterr().out
+    assert summary["status"] == "finished" and summary["mode"] == "terminal"
+    assert summary["steps"] > 0 and summary["newton_iterations"] >= summary["steps"]
+    assert summary["wall_time"] > 0 and summary["terminal"]["converged"]
+    assert summary["terminal"]["velocity_mismatch"] <= summary["terminal"]["tolerance"]
+    assert summary["terminal"]["velocity_change"] <= summary["terminal"]["tolerance"]
+    # v_bar = mu v_t n_t l_t / (Q_t E0 - W_s) with the Morley far field (paper, Eq. normV).
+    v = summary["terminal_velocity"]
+    assert summary["v_bar"] == pytest.approx(MU * v * 2 * 0.05 / (1e-9 * 7.41e3 - M_S * G), rel=1e-12)
+    assert summary["final_velocity"][2] == v
+    resolved = load_case(out / "case.toml")
+    assert resolved["time"]["mode"] == "terminal" and resolved.case_id == summary["case_id"]
+    rows = (out / "terminal.csv").read_text().splitlines()
+    assert rows[0].startswith("step,t,dt") and len(rows) - 1 == summary["steps"] + summary["rejected_steps"]
+    frames = read_collection(out / "threads.pvd")
+    assert len(frames) == 1 and frames[0][1].exists()
+
+
+def test_a_sweep_runs_terminal_cases(tmp_path):
+    """`gossamer sweep` runs Simulation per case: terminal mode needs nothing of its own there."""
+    (tmp_path / "tiny.toml").write_text(tiny_case(count=2, nodes=6, vtk=False))
+    sweep = tmp_path / "t.sweep.toml"
+    sweep.write_text('[sweep]\nbase = "tiny.toml"\nmode = "product"\n[sweep.parameters]\n'
+                     '"charge.total" = [2.0e-9, 4.0e-9]\n[sweep.set]\n"time.mode" = "terminal"\n')
+    done = subprocess.run([sys.executable, "-m", "gossamer.cli", "sweep", str(sweep), "--out",
+                           str(tmp_path / "out"), "--quiet"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    summaries = [json.loads(p.read_text()) for p in (tmp_path / "out" / "cases").glob("*/summary.json")]
+    assert len(summaries) == 2
+    assert all(s["mode"] == "terminal" and s["status"] == "finished" for s in summaries)
+    v = sorted(s["terminal_velocity"] for s in summaries)
+    assert 0 < v[0] < v[1]  # twice the charge flies faster
+    table = (tmp_path / "out" / "results.csv").read_text()
+    header = table.splitlines()[0].split(",")
+    assert "terminal_velocity" in header and "mode" in header and "v_bar" in header
+
+
+@pytest.mark.parametrize("drop, key", [("field", "field"), ("charge", "charge"), ("air", "air")])
+def test_a_case_without_a_terminal_state_is_refused(drop, key):
+    raw = raw_case({"model": "uniform", "E0": 1.0e4}, nodes=10)
+    del raw[drop]
+    with pytest.raises(CaseError) as error:
+        Simulation(case_from_dict(raw), None, echo=False)
+    assert error.value.key == key
+    assert 'time.mode = "march"' in error.value.fix
+
+
+def test_held_nodes_are_refused():
+    raw = raw_case({"model": "uniform", "E0": 1.0e4}, nodes=10, constraints={"fixed_nodes": [0]})
+    with pytest.raises(CaseError) as error:
+        Simulation(case_from_dict(raw), None, echo=False)
+    assert error.value.key == "constraints.fixed_nodes"
+
+
+class Tether(ForceTerm):
+    """A spring pulling the spider to the origin: depends on absolute position."""
+
+    name = "tether"
+    automatic = False
+
+    def stencils(self):
+        return [self.scene.node_dofs([0])]
+
+    def evaluate(self, q, step, jacobian=True):
+        return [(-1e-3 * q[:3][None, :], -1e-3 * np.eye(3)[None] if jacobian else None)]
+
+
+class TetherPlugin:
+    @hookimpl
+    def gossamer_register_forces(self, registry):
+        registry.add_force(Tether)
+
+
+def test_a_term_that_is_not_translation_invariant_is_refused():
+    manager = plugin_manager(extra_plugins=[TetherPlugin()])
+    raw = raw_case({"model": "uniform", "E0": 1.0e4}, nodes=10, plugins={"extra": ["tether"]})
+    with pytest.raises(CaseError) as error:
+        Simulation(case_from_dict(raw), None, manager=manager, echo=False)
+    assert error.value.key == "plugins.tether"
+    Tether.translation_invariant = True  # a term may declare itself invariant (this one is not, but is let in)
+    try:
+        Simulation(case_from_dict(raw), None, manager=manager, echo=False).solver.destroy()
+    finally:
+        del Tether.translation_invariant
+
+
+def test_no_convergence_within_max_steps_fails_with_what_it_reached(tmp_path):
+    out = tmp_path / "run"
+    sim, summary = solve(raw_case({"model": "uniform", "E0": 1.0e4}, nodes=10, terminal={"max_steps": 3}), out)
+    assert summary["status"] == "failed" and not summary["steady"]
+    assert "terminal.max_steps=3" in summary["message"] and "velocity mismatch" in summary["message"]
+    assert summary["steps"] + summary["rejected_steps"] == 3
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved["status"] == "failed" and saved["message"] == summary["message"]
+    assert saved["terminal"]["velocity_mismatch"] > saved["terminal"]["tolerance"]
+    assert (out / "case.toml").exists() and (out / "terminal.csv").exists()
+
+
+def test_newton_failure_below_dt_min_fails_cleanly(tmp_path):
+    """One Newton iteration is too few for the first step, and dt may not shrink: status failed."""
+    raw = raw_case({"model": "uniform", "E0": 1.0e4}, 2.5e-9, count=2, nodes=10,
+                   solver={"max_iterations": 1}, time={"dt_min": 1e-4})
+    _, summary = solve(raw, tmp_path / "run")
+    assert summary["status"] == "failed" and "Newton did not converge" in summary["message"]
+    assert summary["steps"] == 0 and summary["rejected_steps"] == 1
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "failed"
+
+
+def test_gossamer_run_exits_1_on_failure_and_2_on_refusal(tmp_path):
+    case = tmp_path / "tiny.toml"
+    case.write_text(tiny_case(count=2, nodes=6, vtk=False))
+    args = ["run", str(case), "--out", str(tmp_path / "r"), "--quiet", "--set", 'time.mode="terminal"']
+    assert cli_main(args + ["--set", "terminal.max_steps=2"]) == 1
+    case.write_text(tiny_case(count=2, nodes=6, vtk=False).replace("[air]\n", ""))
+    assert cli_main(args) == 2
+
+
+def test_terminal_keys_leave_the_id_of_a_marched_case_alone():
+    base = {"threads": {"count": 2}, "charge": {}, "air": {}, "field": {"model": "morley"}}
+    march = case_from_dict(base)
+    assert case_from_dict({**base, "terminal": {"tolerance": 1e-6}}).case_id == march.case_id
+    terminal = case_from_dict({**base, "time": {"mode": "terminal"}})
+    assert terminal.case_id != march.case_id
+    assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {"tolerance": 1e-6}}).case_id \
+        != terminal.case_id
