@@ -43,17 +43,18 @@ class ElasticRod(ForceTerm):
         self.EA = th["youngs_modulus"] * np.pi * r ** 2
         self.EI = th["youngs_modulus"] * np.pi * r ** 4 / 4.0
         self.GJ = shear * np.pi * r ** 4 / 2.0
-        self.rest = scene.rest_length
+        self.rest = np.ascontiguousarray(scene.rest_length, dtype=float)
         edges = scene.edge_nodes
+        self.edge_nodes = np.ascontiguousarray(edges, dtype=np.int64)
         self.stretch_dofs = np.concatenate([scene.node_dofs(edges[:, 0]), scene.node_dofs(edges[:, 1])], axis=1)
 
         nodes, pair = scene.bend_nodes, scene.bend_edges
-        self.e_idx, self.f_idx = pair[:, 0], pair[:, 1]
+        self.e_idx, self.f_idx = np.ascontiguousarray(pair[:, 0]), np.ascontiguousarray(pair[:, 1])
         self.bend_dofs = np.concatenate([
             scene.node_dofs(nodes[:, 0]), scene.twist_dofs(pair[:, 0])[:, None],
             scene.node_dofs(nodes[:, 1]), scene.twist_dofs(pair[:, 1])[:, None],
             scene.node_dofs(nodes[:, 2])], axis=1)
-        self.bend_nodes = nodes
+        self.bend_nodes = np.ascontiguousarray(nodes)
         self.twist_bar = np.zeros(len(nodes))
         self.l_k = 0.5 * (self.rest[self.e_idx] + self.rest[self.f_idx])
         self.kappa_bar = np.zeros((len(nodes), 2))
@@ -74,7 +75,7 @@ class ElasticRod(ForceTerm):
     def frames(self, q):
         """Reference frames transported in time to q, material frames and reference twist (compiled)."""
         return dc.rod_frames(np.ascontiguousarray(self.scene.positions(q)), np.ascontiguousarray(self.scene.thetas(q)),
-                             self.scene.edge_nodes, self.a1, self.tangent, self.e_idx, self.f_idx, self.ref_twist)
+                             self.edge_nodes, self.a1, self.tangent, self.e_idx, self.f_idx, self.ref_twist)
 
     def frames_reference(self, q):
         """Reference frames transported in time to q, material frames and reference twist (numpy)."""
@@ -94,10 +95,10 @@ class ElasticRod(ForceTerm):
     def evaluate(self, q, step, jacobian=True):
         x = np.ascontiguousarray(self.scene.positions(q))
         theta = np.ascontiguousarray(self.scene.thetas(q))
-        t, a1, m1, m2, ref_twist = dc.rod_frames(x, theta, self.scene.edge_nodes, self.a1, self.tangent,
+        t, a1, m1, m2, ref_twist = dc.rod_frames(x, theta, self.edge_nodes, self.a1, self.tangent,
                                                  self.e_idx, self.f_idx, self.ref_twist)
         self._trial = (q, t, a1, ref_twist)
-        F_s, J_s = dc.stretch_forces(x, self.scene.edge_nodes, self.rest, self.EA, jacobian)
+        F_s, J_s = dc.stretch_forces(x, self.edge_nodes, self.rest, self.EA, jacobian)
         F_b, J_b = dc.bend_twist_forces(x, theta, self.bend_nodes, self.e_idx, self.f_idx, m1, m2, ref_twist,
                                         self.tangent, self.kappa_bar, self.twist_bar, self.l_k, self.EI, self.GJ,
                                         self.config["bending"], self.config["twist"], jacobian)
