@@ -316,10 +316,9 @@ def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_r
                     w[12, i], w[13, i] = d1t[i], d2t[i]
                 # hb = d1 h1 + d2 h2 (the curvature Hessians weighted by the curvature errors).
                 ie2, if2, ief = 1.0 / ne2, 1.0 / nf2, 1.0 / nef
-                ae = 2.0 * (d1 * k1 + d2 * k2) * ie2
-                af = 2.0 * (d1 * k1 + d2 * k2) * if2
-                ax = 2.0 * (d1 * k1 + d2 * k2) * ief
-                pe_, pf_, px_ = (d1 * k1 + d2 * k2) / chi * ie2, (d1 * k1 + d2 * k2) / chi * if2, (d1 * k1 + d2 * k2) / chi * ief
+                dk = d1 * k1 + d2 * k2
+                ae, af, ax = 2.0 * dk * ie2, 2.0 * dk * if2, 2.0 * dk * ief
+                pe_, pf_, px_ = dk / chi * ie2, dk / chi * if2, dk / chi * ief
                 b1e, b2e, b1f, b2f, b1x, b2x = d1 * ie2, d2 * ie2, d1 * if2, d2 * if2, d1 * ief, d2 * ief
                 q1e, q2e, q1f, q2f = 0.25 * d1 * ie2, 0.25 * d2 * ie2, 0.25 * d1 * if2, 0.25 * d2 * if2
                 for i in range(3):

@@ -91,7 +91,8 @@ def test_reference_twist_unwrapping_matches():
     step = step_context(scene, q)
     term.accept_step(step.q_old, step)
     rng = np.random.default_rng(7)
-    term.ref_twist = term.ref_twist + 2 * np.pi * rng.integers(-3, 4, term.ref_twist.size) + rng.uniform(-3, 3, term.ref_twist.size)
+    n = term.ref_twist.size
+    term.ref_twist = term.ref_twist + 2 * np.pi * rng.integers(-3, 4, n) + rng.uniform(-3, 3, n)
     got, want = term.frames(q)[4], term.frames_reference(q)[4]
     assert_close(got, want, "reference twist")
     assert np.all(np.abs(got - term.ref_twist) <= np.pi + 1e-12)
