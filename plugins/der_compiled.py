@@ -7,7 +7,8 @@ as the vectorised reference ``der_kernels`` (Bergou et al. 2008/2010; Jawed,
 Novelia & O'Reilly 2018) and ``RFTDrag.evaluate_reference`` (Gray & Hancock
 1955), in a different order of floating-point operations, so the results
 agree to round-off (tests/test_compiled_kernels.py). One core, no threads;
-``cache=True`` keeps the machine code in ``__pycache__`` between processes.
+``cache=True`` keeps the machine code in ``__pycache__`` between processes;
+divisions follow numpy (a zero edge length gives inf/NaN, as the reference).
 
 Units: positions in m, angles in rad, EA in N, EI and GJ in N m^2, forces in
 N (N m on twist angles), Jacobians in N/m, N/rad, N m/rad. Stencil DOF order
@@ -37,44 +38,44 @@ _TWO_PI = 2.0 * math.pi
 # (helpers that take array rows and store into scratch arrays were several times slower).
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _row(a, k):
     return (a[k, 0], a[k, 1], a[k, 2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _sub(a, b):
     return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _add(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _div(a, s):
     return (a[0] / s, a[1] / s, a[2] / s)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _cross(a, b):
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _store(out, k, a):
     out[k, 0] = a[0]
     out[k, 1] = a[1]
     out[k, 2] = a[2]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _skew(w, r, i, j):
     """Entry (i, j) of the cross-product matrix [a]x ([a]x b = a x b) of the vector a = w[r]."""
     if i == j:
@@ -85,7 +86,7 @@ def _skew(w, r, i, j):
     return w[r, k]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _first_director(t):
     """a1 of der_kernels.frames_from_tangents: the axis least aligned with t, made normal to t."""
     k = 0
@@ -99,7 +100,7 @@ def _first_director(t):
     return _div(p, math.sqrt(_dot(p, p)))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _transport(u, t1, t2):
     """Parallel transport of u from unit tangent t1 to t2 (der_kernels.parallel_transport).
 
@@ -117,7 +118,7 @@ def _transport(u, t1, t2):
     return (u[0] + bu[0] + bbu[0] / denom, u[1] + bu[1] + bbu[1] / denom, u[2] + bu[2] + bbu[2] / denom)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def transport(u, t1, t2):
     """Row-wise parallel transport of u (n, 3) from unit tangents t1 to t2 (dimensionless)."""
     n = u.shape[0]
@@ -127,7 +128,7 @@ def transport(u, t1, t2):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rod_frames(x, theta, edge_nodes, a1_old, t_old, e_idx, f_idx, ref_prev):
     """Tangents, reference and material frames and reference twist at positions x (Algorithm 1, l. 5-7).
 
@@ -169,7 +170,7 @@ def rod_frames(x, theta, edge_nodes, a1_old, t_old, e_idx, f_idx, ref_prev):
     return t, a1, m1, m2, ref
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def initial_directors(tangent, first, n_per):
     """Reference directors with zero reference twist: space-parallel transport along each thread.
 
@@ -187,7 +188,7 @@ def initial_directors(tangent, first, n_per):
     return a1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def stretch_forces(x, edge_nodes, rest, EA, jacobian):
     """Stretching force F = -dE/dq and dF/dq of E = 1/2 EA L (|e|/L - 1)^2 (paper, Eq. 3).
 
@@ -231,7 +232,7 @@ _Y1 = np.array([0, 1, 2, 3, 4, 5, 6, 7, 4, 5, 6], dtype=np.int64)
 _C1 = np.array([0.0, 0.0, 0.0, 0.0, -1.0, -1.0, -1.0, 0.0, 0.0, 0.0, 0.0])
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _mixed(h, col, m, kb_m, te, tf, w, chi, ne, nf):
     """Column ``col`` (a twist angle) of a curvature Hessian: d2 kappa/(d edge d theta), m of that edge.
 
@@ -247,7 +248,7 @@ def _mixed(h, col, m, kb_m, te, tf, w, chi, ne, nf):
         h[col, 4 + i] = h[4 + i, col]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_ref,
                       kappa_bar, twist_bar, l_k, EI, GJ, bending, twisting, jacobian):
     """Bending and twisting force F = -dE/dq and dF/dq at the internal nodes (Bergou 2010).
@@ -427,7 +428,7 @@ def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_r
     return F, J
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rft_forces(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_perp, d_eta,
                tangent_jacobian, jacobian):
     """RFT drag F_k = -dl_k [eta_perp v_k + (eta_par - eta_perp) t_k t_k^T v_k] and dF/dq (paper, Eq. RFT).

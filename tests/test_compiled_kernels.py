@@ -171,3 +171,20 @@ def test_kernels_are_cached_on_disk():
     for kernel in (dc.rod_frames, dc.stretch_forces, dc.bend_twist_forces, dc.rft_forces,
                    dc.initial_directors, dc.transport):
         assert type(kernel._cache).__name__ != "NullCache", kernel
+
+
+def test_coincident_nodes_give_non_finite_values_where_the_reference_does():
+    # Division by a zero edge length follows numpy (inf/NaN, no exception), so the assembler
+    # names the term and stencil as it does for the reference.
+    scene = scene_for(SCENES[(1, "tip")])
+    term = ElasticRod(scene, {})
+    q = random_state(scene, "bent", seed=0)
+    step = step_context(scene, q)
+    term.accept_step(step.q_old, step)
+    x = scene.positions(q)
+    x[4] = x[3]
+    with np.errstate(all="ignore"):
+        reference = term.evaluate_reference(q, step)
+    for (F, J), (Fr, Jr) in zip(term.evaluate(q, step), reference):
+        np.testing.assert_array_equal(np.isfinite(F).all(axis=1), np.isfinite(Fr).all(axis=1))
+        np.testing.assert_array_equal(np.isfinite(J).all(axis=(1, 2)), np.isfinite(Jr).all(axis=(1, 2)))
