@@ -131,7 +131,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "tolerance": Key("float", 1e-9, "-", "terminal mode: converged when every node's velocity equals the "
                          "spider's, and the spider's changed over the last step, to this fraction of |v_spider|",
                          positive),
-        "max_steps": Key("int", 200, "-", "terminal mode: pseudo-time steps (accepted and rejected) before the "
+        "max_steps": Key("int", 500, "-", "terminal mode: pseudo-time steps (accepted and rejected) before the "
                          "solve gives up", at_least(1)),
         "growth_max": Key("float", 10.0, "-", "terminal mode: largest factor the pseudo-time step grows by "
                           "per step (from time.dt_initial; dt x res_old/res_new, at least x2 after an easy step)", at_least(1.0001)),

@@ -25,8 +25,11 @@ nearly a Newton solve of the steady equations. After every accepted step the
 whole state is translated so that the spider is back at its start position
 (positions stay O(l_t), round-off stays bounded). Converged when
 
-    max_i |v_i - V| <= tol * s   and   |V_k - V_{k-1}| <= tol * s,
+    max_i |v_i - V - omega e_z x r_i| <= tol * s   and   |V_k - V_{k-1}| <= tol * s,
     s = max(|V|, 1e-6 F_ref / (mu n_t l_t))      (m/s)
+
+with omega the best-fit spin about the vertical through the spider (a neutral
+mode along which large steps drift by round-off; r_i = x_i - x_0).
 
 (``terminal.tolerance``; the floor keeps a hovering spider, V ~ 0, reachable).
 """
@@ -50,6 +53,7 @@ from .force_term import StepContext
 TRANSLATION_INVARIANT = {"gravity", "elastic_rod", "rft_drag", "stokes_drag", "coulomb", "electrostatic_lift"}
 
 ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
+# (or a tenth of the largest mismatch since it left: the unstable motion is over)
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved in <= time.target_iterations iterations
 MARCH = 'or run it in time with time.mode = "march"'
 
@@ -163,6 +167,20 @@ class TerminalSolver:
         x = self.scene.positions(self.integ.q)  # a view: shifts q in place
         x -= x[0] - self.anchor
 
+    def without_spin(self, dv: np.ndarray) -> np.ndarray:
+        """Node velocities relative to the spider's (n_nodes, 3; m/s) less their best-fit rigid
+        rotation omega e_z x r about the vertical through the spider: that rotation is a neutral
+        mode of the steady equations (damped only by drag ~ C/dt), along which Newton's
+        round-off lets a large-dt step drift without changing the state's physics."""
+        r = self.scene.positions(self.integ.q) - self.scene.positions(self.integ.q)[0]
+        rh2 = float(np.einsum("ij,ij->", r[:, :2], r[:, :2]))
+        if rh2 == 0.0:
+            return dv
+        omega = float(np.sum(r[:, 0] * dv[:, 1] - r[:, 1] * dv[:, 0])) / rh2  # 1/s
+        spin = np.zeros_like(dv)
+        spin[:, 0], spin[:, 1] = -omega * r[:, 1], omega * r[:, 0]
+        return dv - spin
+
     def uniform_velocity(self, V: np.ndarray) -> np.ndarray:
         """DOF velocity vector with every node moving at V (m/s) and no twist rate."""
         v = np.zeros(self.scene.ndof)
@@ -179,13 +197,14 @@ class TerminalSolver:
         """March pseudo-time steps until the network translates rigidly; ``observe(record)`` after each.
 
         A converged state is then checked for stability (:meth:`growth_rate`); an unstable one is
-        left along its unstable mode with dt held below the mode's time (up to ``terminal.escapes``
-        times), since backward Euler with dt > 2/lambda converges onto a saddle as onto a minimum.
+        left along its unstable mode with dt held below half the mode's time until the motion has
+        died down to a tenth of its peak (up to ``terminal.escapes`` times), since backward Euler
+        with dt > 2/lambda converges onto a saddle as onto a minimum.
         """
         integ, cfg, res = self.integ, self.config, TerminalResult()
         tol = cfg["tolerance"]
         dt = self.sim.case["time"]["dt_initial"]
-        dt_cap, t_release = math.inf, 0.0
+        dt_cap, t_release, peak = math.inf, 0.0, 0.0
         r_prev = None
         V_prev = integ.v[:3].copy()
         for attempt in range(cfg["max_steps"]):
@@ -223,7 +242,7 @@ class TerminalSolver:
 
             V = integ.v[:3].copy()
             scale = max(float(np.linalg.norm(V)), self.v_floor)
-            dv = self.scene.positions(integ.v) - V
+            dv = self.without_spin(self.scene.positions(integ.v) - V)
             res.velocity_mismatch = float(np.sqrt(np.einsum("ij,ij->i", dv, dv).max())) / scale
             res.velocity_change = float(np.linalg.norm(V - V_prev)) / scale
             res.steady_residual = self.steady_residual(V)
@@ -233,8 +252,9 @@ class TerminalSolver:
                              res.steady_residual, record.iterations, record.linear_iterations, 0])
             if observe is not None:
                 observe(record)
-            if integ.t >= t_release and res.velocity_mismatch <= ESCAPED:
-                dt_cap = math.inf  # settled near the next state: converge onto it
+            peak = max(peak, res.velocity_mismatch)
+            if integ.t >= t_release and res.velocity_mismatch <= max(ESCAPED, 0.1 * peak):
+                dt_cap = math.inf  # past the unstable motion, settling near the next state: converge onto it
             if res.velocity_mismatch <= tol and res.velocity_change <= tol and dt_cap == math.inf:
                 res.converged = True
                 res.message = (f"terminal state after {res.steps} pseudo-time steps: velocity mismatch "
@@ -255,7 +275,7 @@ class TerminalSolver:
                 res.escapes += 1
                 res.converged = False
                 self.perturb(mode)
-                dt, dt_cap, t_release = 0.1 / growth, 0.5 / growth, integ.t + 5.0 / growth
+                dt, dt_cap, t_release, peak = 0.1 / growth, 0.5 / growth, integ.t + 5.0 / growth, 0.0
                 r_prev = None
                 continue
             r = max(res.steady_residual, np.finfo(float).tiny)
