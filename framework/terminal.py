@@ -31,7 +31,10 @@ whole state is translated so that the spider is back at its start position
 with omega the best-fit spin about the vertical through the spider (a neutral
 mode along which large steps drift by round-off; r_i = x_i - x_0).
 
-(``terminal.tolerance``; the floor keeps a hovering spider, V ~ 0, reachable).
+(``terminal.tolerance``; the floor keeps a hovering spider, V ~ 0, reachable), or,
+where dt cannot grow far enough for that (Newton's tolerance leaves a velocity
+mismatch ~ 1/dt), when the steady residual is below 10 ``solver.ftol``, the
+mismatch below sqrt(tol) and the spider's velocity change below tol.
 """
 
 from __future__ import annotations
@@ -158,6 +161,7 @@ class TerminalSolver:
         self.config = simulation.case["terminal"]
         self.dt_min = simulation.case["time"]["dt_min"]
         self.easy_iterations = simulation.case["time"]["target_iterations"]
+        self.ftol = simulation.case["solver"]["ftol"]
         self.anchor = self.scene.q0[:3].copy()
         case, th = simulation.case, simulation.case["threads"]
         self.v_floor = 1e-6 * self.scene.reference_force / (case["air"]["viscosity"] * th["count"] * th["length"])
@@ -255,7 +259,11 @@ class TerminalSolver:
             peak = max(peak, res.velocity_mismatch)
             if integ.t >= t_release and res.velocity_mismatch <= max(ESCAPED, 0.1 * peak):
                 dt_cap = math.inf  # past the unstable motion, settling near the next state: converge onto it
-            if res.velocity_mismatch <= tol and res.velocity_change <= tol and dt_cap == math.inf:
+            rigid = res.velocity_mismatch <= tol
+            # Newton's tolerance leaves a shape error ~ ftol W / K_soft, i.e. a mismatch ~ 1/dt: where dt
+            # cannot grow far enough, a state whose steady residual is at Newton's tolerance is steady.
+            balanced = res.steady_residual <= 10.0 * self.ftol and res.velocity_mismatch <= math.sqrt(tol)
+            if (rigid or balanced) and res.velocity_change <= tol and dt_cap == math.inf:
                 res.converged = True
                 res.message = (f"terminal state after {res.steps} pseudo-time steps: velocity mismatch "
                                f"{res.velocity_mismatch:.2e}, change {res.velocity_change:.2e} "
