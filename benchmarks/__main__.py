@@ -1,20 +1,32 @@
 """Time the benchmark scenes from rest to t_end on one core and write a table.
 
     .venv/bin/python -m benchmarks [S1 S8t ...] [--t-end 1.0] [--csv benchmarks/results.csv]
+    .venv/bin/python -m benchmarks --scaling [--csv benchmarks/scaling.csv] [--plot docs/images/scaling.png]
 
 Scenes (l_t = 0.5 m, N_t = 100, Morley field, Q_t = 2.5 nC per thread for the multi-thread ones):
 S1 one thread (the chamber case), S2t/S2u, S8t/S8u two and eight threads with tip / uniform
-charge, S32u and S100u 32 and 100 threads with uniform charge.
+charge, S32u and S100u 32 and 100 threads with uniform charge. Each scene runs in its own
+process (so peak memory is its own) with BLAS and OpenMP held to one thread. ``numpy_ms`` is
+one straightforward vectorised numpy all-pairs Coulomb force evaluation over the scene's
+charged nodes, the yardstick of the performance targets (whole run < numpy_ms x Newton
+iterations).
 """
 
 from __future__ import annotations
 
-import argparse
-import csv
-import resource
-import sys
-import time
-from pathlib import Path
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import csv  # noqa: E402
+import json  # noqa: E402
+import resource  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -28,54 +40,159 @@ SCENES = {
     "S100u": ("multi_thread_uniform.toml", {"threads.count": 100, "charge.total": 250.0e-9}),
 }
 
+# Scaling series: n_t threads of N_t = 100 nodes (100 to 10,000 nodes), 2.5 nC per thread.
+SCALING_THREADS = (1, 2, 4, 8, 16, 32, 64, 100)
+
 COLUMNS = ["scene", "status", "t_end", "wall_s", "cpu_s", "steps", "rejected", "newton_its", "linear_its",
-           "peak_mb", "wall_per_sim_s", "terminal_velocity", "tip_spread"]
+           "peak_mb", "wall_per_sim_s", "ms_per_step", "ms_per_newton", "numpy_ms", "terminal_velocity", "tip_spread"]
+SHOWN = COLUMNS[:14]
+
+
+def scene_case(name: str, t_end: float, extra: list[str]):
+    from gossamer.case import load_case
+
+    if name in SCENES:
+        file, overrides = SCENES[name]
+    else:  # scaling scenes: "n16t", "n64u"
+        n_t, kind = int(name[1:-1]), name[-1]
+        file = "multi_thread_tip.toml" if kind == "t" else "multi_thread_uniform.toml"
+        overrides = {"threads.count": n_t, "charge.total": 2.5e-9 * n_t}
+    sets = [f"{k}={v!r}" for k, v in overrides.items()] + [f"time.t_end={t_end}", "output.vtk=false"] + extra
+    return load_case(ROOT / "cases" / "paper" / file, sets)
+
+
+def numpy_all_pairs(x, charge, k_e=8.9875517923e9, repeats=3):
+    """One plain vectorised numpy all-pairs Coulomb force evaluation (n^2 arrays):
+    (best wall ms over ``repeats``, the forces (n, 3) in N)."""
+    import numpy as np
+
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        r = x[:, None, :] - x[None, :, :]
+        d = np.linalg.norm(r, axis=2)
+        np.fill_diagonal(d, np.inf)
+        forces = (k_e * (charge[:, None] * charge[None, :]) / d ** 3)[:, :, None] * r
+        forces = forces.sum(axis=1)
+        best = min(best, time.perf_counter() - t0)
+    return 1e3 * best, forces
 
 
 def run_scene(name: str, t_end: float, extra: list[str]) -> dict:
-    from gossamer.case import load_case
+    """Run one scene in this process; the row of the table."""
     from gossamer.simulation import Simulation
+    from gossamer.solver import init_petsc
 
-    file, overrides = SCENES[name]
-    sets = [f"{k}={v!r}" for k, v in overrides.items()] + [f"time.t_end={t_end}", "output.vtk=false"] + extra
-    case = load_case(ROOT / "cases" / "paper" / file, sets)
-    summary = Simulation(case, None, echo=False).run()
+    init_petsc([])
+    sim = Simulation(scene_case(name, t_end, extra), None, echo=False)
+    nodes = sim.scene.charged_nodes
+    x0 = sim.scene.positions(sim.scene.q0)[nodes]
+    numpy_ms = numpy_all_pairs(x0, sim.scene.charge[nodes])[0] if nodes.size <= 3200 else None
+    summary = sim.run()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    wall = summary["wall_time"]
     return {"scene": name, "status": summary["status"], "t_end": summary["t_end"],
-            "wall_s": round(summary["wall_time"], 3), "cpu_s": round(summary["cpu_time"], 3),
+            "wall_s": round(wall, 3), "cpu_s": round(summary["cpu_time"], 3),
             "steps": summary["steps"], "rejected": summary["rejected_steps"],
             "newton_its": summary["newton_iterations"], "linear_its": summary["linear_iterations"],
-            "peak_mb": round(peak, 1), "wall_per_sim_s": round(summary["wall_time"] / max(summary["t_end"], 1e-12), 3),
+            "peak_mb": round(peak, 1), "wall_per_sim_s": round(wall / max(summary["t_end"], 1e-12), 3),
+            "ms_per_step": round(1e3 * wall / max(summary["steps"], 1), 2),
+            "ms_per_newton": round(1e3 * wall / max(summary["newton_iterations"], 1), 2),
+            "numpy_ms": round(numpy_ms, 2) if numpy_ms is not None else None,
             "terminal_velocity": summary["terminal_velocity"], "tip_spread": summary["tip_spread"]}
+
+
+def run_in_child(name: str, t_end: float, extra: list[str], timeout: float) -> dict:
+    """One scene in a fresh process, so each peak memory is the scene's own."""
+    command = [sys.executable, "-m", "benchmarks", "--child", name, "--t-end", str(t_end)]
+    for item in extra:
+        command += ["--set", item]
+    t0 = time.perf_counter()
+    try:
+        done = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"scene": name, "status": f"timeout after {timeout:g} s", "t_end": t_end}
+    if done.returncode != 0:
+        tail = (done.stderr.strip().splitlines() or ["no output"])[-1]
+        return {"scene": name, "status": f"error: {tail}", "t_end": t_end}
+    row = json.loads(done.stdout.strip().splitlines()[-1])
+    row["wall_total_s"] = round(time.perf_counter() - t0, 3)
+    return row
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS + ["wall_total_s"], extrasaction="ignore")
+        if new:
+            writer.writeheader()
+        writer.writerows(rows)
+
+
+def fitted_exponent(nodes, cost) -> float:
+    """Slope of log(cost) against log(nodes), least squares."""
+    import numpy as np
+
+    return float(np.polyfit(np.log(nodes), np.log(cost), 1)[0])
+
+
+def plot_scaling(rows: list[dict], path: Path) -> None:
+    """Cost per step and per simulated second against n_t N_t, log-log, with fitted exponents."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    for kind, label, marker in (("t", "tip charge", "o"), ("u", "uniform charge", "s")):
+        done = [r for r in rows if r["scene"].endswith(kind) and r.get("status") == "finished"]
+        if len(done) < 2:
+            continue
+        nodes = [100 * int(r["scene"][1:-1]) for r in done]
+        for ax, key, what in ((axes[0], "ms_per_step", "ms per step"), (axes[1], "wall_per_sim_s",
+                                                                         "wall s per simulated s")):
+            cost = [r[key] for r in done]
+            slope = fitted_exponent(nodes, cost)
+            ax.loglog(nodes, cost, marker=marker, label=f"{label} (slope {slope:.2f})")
+            ax.set_xlabel("total nodes n_t N_t")
+            ax.set_ylabel(what)
+    for ax in axes:
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.suptitle("Cost against problem size (one core, N_t = 100, 2.5 nC per thread)")
+    fig.savefig(path, dpi=120)
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="python -m benchmarks")
-    parser.add_argument("scenes", nargs="*", default=["S1", "S2t", "S2u", "S8t"])
+    parser.add_argument("scenes", nargs="*", default=["S1", "S2t", "S2u", "S8t", "S8u"])
     parser.add_argument("--t-end", type=float, default=1.0)
     parser.add_argument("--csv", default=None, help="append rows to this CSV")
     parser.add_argument("--set", action="append", default=[], help="extra case override")
+    parser.add_argument("--timeout", type=float, default=1800.0, help="wall seconds per scene")
+    parser.add_argument("--scaling", action="store_true",
+                        help=f"the scaling series: n_t in {SCALING_THREADS}, tip and uniform")
+    parser.add_argument("--max-threads", type=int, default=100, help="scaling: largest n_t")
+    parser.add_argument("--plot", default=None, help="scaling: write the log-log plot here")
+    parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    from gossamer.solver import init_petsc
 
-    init_petsc([])
+    if args.child:
+        print(json.dumps(run_scene(args.child, args.t_end, args.set)), flush=True)
+        return 0
+    scenes = args.scenes
+    if args.scaling:
+        scenes = [f"n{n}{kind}" for kind in "tu" for n in SCALING_THREADS if n <= args.max_threads]
     rows = []
-    print(" ".join(f"{c:>12s}" for c in COLUMNS[:11]), flush=True)
-    for name in args.scenes:
-        # Each scene in a fresh process would isolate peak memory; here ru_maxrss is cumulative.
-        t0 = time.perf_counter()
-        row = run_scene(name, args.t_end, args.set)
-        row["wall_total_s"] = round(time.perf_counter() - t0, 3)
+    print(" ".join(f"{c:>12s}" for c in SHOWN), flush=True)
+    for name in scenes:
+        row = run_in_child(name, args.t_end, args.set, args.timeout)
         rows.append(row)
-        print(" ".join(f"{str(row[c]):>12s}" for c in COLUMNS[:11]), flush=True)
+        print(" ".join(f"{str(row.get(c, '')):>12s}" for c in SHOWN), flush=True)
     if args.csv:
-        path = Path(args.csv)
-        new = not path.exists()
-        with open(path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=COLUMNS + ["wall_total_s"])
-            if new:
-                writer.writeheader()
-            writer.writerows(rows)
+        write_csv(Path(args.csv), rows)
+    if args.scaling and args.plot:
+        plot_scaling(rows, Path(args.plot))
     return 0
 
 

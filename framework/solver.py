@@ -144,7 +144,9 @@ class NewtonSolver:
             "snes_max_funcs": str(100 * self.max_iterations),
             "ksp_type": "preonly",
             "pc_type": "lu",
-            "pc_factor_mat_ordering_type": "nd",
+            # Measured: nested dissection for the tree-like rod pattern, reverse Cuthill-McKee
+            # (no fill beyond the band) once Coulomb's near pairs couple every layer.
+            "pc_factor_mat_ordering_type": "rcm" if assembler.matrix_free else "nd",
             "pc_factor_shift_type": "inblocks",
         }
         if assembler.matrix_free:

@@ -13,7 +13,7 @@ import numpy as np
 from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
 
-from .coulomb_kernels import far_action, far_forces
+from .coulomb_kernels import far_action, far_forces, pair_forces
 
 EXACT_UP_TO = 100  # charged nodes: 'auto' keeps every pair in the Jacobian up to this many
 
@@ -31,29 +31,47 @@ def along_threads(scene, nodes):
     return np.where(nodes == 0, -1, (nodes - 1) % scene.nodes_per_thread)
 
 
-def near_pairs(thread, along, near_same, near_across):
+def neighbour_threads(scene, count: int) -> np.ndarray:
+    """Adjacency (n_t + 1, n_t + 1) of threads, index thread + 1 (0: the spider, next to all).
+
+    Each thread's ``count`` nearest threads, by the distance between their
+    first nodes in the start layout, are its neighbours (symmetrised).
+    """
+    n_t = scene.n_threads
+    adjacent = np.ones((n_t + 1, n_t + 1), dtype=np.bool_)
+    if count < n_t - 1:
+        first = scene.positions(scene.q0)[1 + scene.nodes_per_thread * np.arange(n_t)]
+        dist = np.linalg.norm(first[:, None, :] - first[None, :, :], axis=2)
+        np.fill_diagonal(dist, np.inf)
+        nearest = np.argsort(dist, axis=1, kind="stable")[:, :count]
+        threads = np.zeros((n_t, n_t), dtype=np.bool_)
+        threads[np.repeat(np.arange(n_t), count), nearest.ravel()] = True
+        adjacent[1:, 1:] = threads | threads.T
+    return adjacent
+
+
+def near_pairs(thread, along, near_same, near_across, adjacent):
     """Local index pairs (a, b), a < b, of the near block, built without visiting all pairs.
 
-    A pair is near when its positions along the threads differ by at most
-    ``near_same`` (same thread) or ``near_across`` (different threads); the
-    compiled kernels' ``is_near`` applies the same rule. Returns (n_near, 2).
+    The rule is the compiled kernels' ``is_near``. Returns (n_near, 2).
     """
     n_rows = int(thread.max()) + 2                      # row 0: the spider (thread -1)
     n_cols = int(along.max()) + 2                       # column 0: along -1
-    table = np.full((n_rows, n_cols + max(near_same, near_across) + 1), -1, dtype=np.int64)
+    reach = max(near_same, near_across)
+    table = np.full((n_rows, n_cols + reach + 1), -1, dtype=np.int64)
     table[thread + 1, along + 1] = np.arange(thread.size)
-    rows = np.arange(n_rows)
-    cols = np.arange(n_cols)
+    r1, r2 = np.meshgrid(np.arange(n_rows), np.arange(n_rows), indexing="ij")
+    across = adjacent[:n_rows, :n_rows] & (r1 != r2)
     found = []
-    for gap in range(max(near_same, near_across) + 1):  # a handful of offsets, each vectorised
-        r1, r2, c = np.meshgrid(rows, rows, cols, indexing="ij")
-        same = r1 == r2
-        take = np.zeros(r1.shape, dtype=bool)
+    for gap in range(reach + 1):                        # a handful of offsets, each vectorised
+        take = np.zeros((n_rows, n_rows), dtype=bool)
         if 1 <= gap <= near_same:
-            take |= same
+            take |= r1 == r2
         if gap <= near_across:
-            take |= (r1 < r2) if gap == 0 else ~same
-        a, b = table[r1[take], c[take]], table[r2[take], c[take] + gap]
+            take |= across & (r1 < r2) if gap == 0 else across
+        t1, t2 = np.nonzero(take)
+        a = table[t1[:, None], np.arange(n_cols)[None, :]].ravel()
+        b = table[t2[:, None], np.arange(n_cols)[None, :] + gap].ravel()
         keep = (a >= 0) & (b >= 0)
         found.append(np.stack([np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])], axis=1))
     pairs = np.concatenate(found) if found else np.zeros((0, 2), dtype=np.int64)
@@ -91,8 +109,10 @@ class Coulomb(ForceTerm):
                         "matrix_free", None, ("auto", "exact", "matrix_free", "near")),
         "near_nodes": Key("int", 3, "-", "near block: pairs on one thread whose positions along it differ "
                           "by at most this many nodes", at_least(0)),
-        "near_across": Key("int", 0, "-", "near block: pairs on two threads whose positions along them "
-                           "differ by at most this many nodes (-1: none)", at_least(-1)),
+        "near_across": Key("int", 0, "-", "near block: pairs on two neighbouring threads whose positions "
+                           "along them differ by at most this many nodes (-1: none)", at_least(-1)),
+        "near_threads": Key("int", 2, "-", "near block: each thread's this many nearest threads (start "
+                            "layout) are its neighbours", at_least(0)),
     }
 
     @classmethod
@@ -106,6 +126,7 @@ class Coulomb(ForceTerm):
         self.charge = scene.charge[nodes].astype(float)
         self.thread = scene.node_thread[nodes].astype(np.int64)
         self.along = along_threads(scene, nodes).astype(np.int64)
+        self.adjacent = neighbour_threads(scene, self.config["near_threads"])
         mode = self.config["jacobian"]
         if mode == "auto":
             mode = "exact" if nodes.size <= EXACT_UP_TO else "matrix_free"
@@ -116,8 +137,9 @@ class Coulomb(ForceTerm):
             self.near_same = self.near_across = nodes.size  # every pair is in the pair block
         else:
             self.near_same, self.near_across = self.config["near_nodes"], self.config["near_across"]
-            local = near_pairs(self.thread, self.along, self.near_same, self.near_across)
-        self.local_pair = local
+            local = near_pairs(self.thread, self.along, self.near_same, self.near_across, self.adjacent)
+        self.local_pair = np.ascontiguousarray(local, dtype=np.int64)
+        self.pair_a, self.pair_b = self.local_pair[:, 0].copy(), self.local_pair[:, 1].copy()
         self.pair = nodes[local]                                      # (n_pairs, 2) global nodes
         self.n_near = len(local)
         self.qq = self.k_e * self.charge[local[:, 0]] * self.charge[local[:, 1]]
@@ -146,7 +168,7 @@ class Coulomb(ForceTerm):
             best = (float(dist[p]), *self.pair[p])
         if self.split:
             _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
-                                    self.near_across, self.k_e)
+                                    self.near_across, self.adjacent, self.k_e)
             if d < best[0]:
                 best = (float(d), self.nodes[i], self.nodes[k])
         return best
@@ -166,29 +188,15 @@ class Coulomb(ForceTerm):
 
     def evaluate(self, q, step, jacobian=True):
         x_all = self.scene.positions(q)
-        x = x_all[self.nodes]
-        a, b = self.local_pair[:, 0], self.local_pair[:, 1]
-        r = x[a] - x[b]
-        dist = np.linalg.norm(r, axis=1)
-        if self.n_near and dist.min() < self.min_distance:
-            p = int(np.argmin(dist))
-            self.refuse(x_all, dist[p], *self.pair[p], step)
-        inv3 = 1.0 / dist ** 3
-        Fi = (self.qq * inv3)[:, None] * r
-        F = np.concatenate([Fi, -Fi], axis=1)
-        J = None
-        if jacobian:
-            K = self.qq[:, None, None] * (inv3[:, None, None] * np.eye(3)
-                                          - 3.0 * (inv3 / dist ** 2)[:, None, None] * r[:, :, None] * r[:, None, :])
-            J = np.empty((len(r), 6, 6))
-            J[:, :3, :3] = K
-            J[:, 3:, 3:] = K
-            J[:, :3, 3:] = -K
-            J[:, 3:, :3] = -K
+        x = np.ascontiguousarray(x_all[self.nodes])
+        F, J, d, p = pair_forces(x, self.pair_a, self.pair_b, self.qq, jacobian)
+        if d < self.min_distance:
+            self.refuse(x_all, d, *self.pair[p], step)
+        J = J if jacobian else None
         if not self.split:
             return [(F, J)]
         far, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
-                                  self.near_across, self.k_e)
+                                  self.near_across, self.adjacent, self.k_e)
         if d < self.min_distance:
             self.refuse(x_all, d, self.nodes[i], self.nodes[k], step)
         return [(F, J), (far, None)]
@@ -198,7 +206,7 @@ class Coulomb(ForceTerm):
         x = self.scene.positions(q)[self.nodes]
         d = dq[self.node_stencils]
         return [None, far_action(x, self.charge, self.thread, self.along, self.near_same,
-                                 self.near_across, self.k_e, np.ascontiguousarray(d))]
+                                 self.near_across, self.adjacent, self.k_e, np.ascontiguousarray(d))]
 
 
 @hookimpl

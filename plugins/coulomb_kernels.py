@@ -15,18 +15,27 @@ Units: x in m, charges in C, forces in N, the action in N per unit of d.
 import numpy as np
 from numba import njit
 
+# Reassociation and fused multiply-adds let the pair loops vectorise; no NaN/Inf assumptions
+# (the closest-pair search starts from inf), and numpy's error model drops the division checks.
+FAST = {"fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}, "error_model": "numpy", "cache": True}
+
 
 @njit(cache=True, inline="always")
-def is_near(thread, along, i, k, near_same, near_across):
-    """Whether pair (i, k) belongs to the explicit near block (positions along the threads)."""
+def is_near(thread, along, i, k, near_same, near_across, adjacent):
+    """Whether pair (i, k) belongs to the explicit near block.
+
+    Positions along the threads within ``near_same`` on one thread, or within
+    ``near_across`` on two threads that ``adjacent`` (indexed by thread + 1,
+    row 0 the spider) marks as neighbours.
+    """
     gap = abs(along[i] - along[k])
     if thread[i] == thread[k]:
         return gap <= near_same
-    return gap <= near_across
+    return adjacent[thread[i] + 1, thread[k] + 1] and gap <= near_across
 
 
-@njit(cache=True)
-def far_forces(x, charge, thread, along, near_same, near_across, k_e):
+@njit(**FAST)
+def far_forces(x, charge, thread, along, near_same, near_across, adjacent, k_e):
     """Forces (n, 3) of all pairs not near, and the closest such pair (distance, i, k)."""
     n = x.shape[0]
     f = np.zeros((n, 3))
@@ -35,7 +44,7 @@ def far_forces(x, charge, thread, along, near_same, near_across, k_e):
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         fx = fy = fz = 0.0
         for k in range(i + 1, n):
-            if is_near(thread, along, i, k, near_same, near_across):
+            if is_near(thread, along, i, k, near_same, near_across, adjacent):
                 continue
             rx, ry, rz = xi - x[k, 0], yi - x[k, 1], zi - x[k, 2]
             d2 = rx * rx + ry * ry + rz * rz
@@ -55,8 +64,8 @@ def far_forces(x, charge, thread, along, near_same, near_across, k_e):
     return f, d_min, i_min, k_min
 
 
-@njit(cache=True)
-def far_action(x, charge, thread, along, near_same, near_across, k_e, d):
+@njit(**FAST)
+def far_action(x, charge, thread, along, near_same, near_across, adjacent, k_e, d):
     """(dF/dx) d (n, 3) of all pairs not near, for a displacement d (n, 3)."""
     n = x.shape[0]
     y = np.zeros((n, 3))
@@ -65,7 +74,7 @@ def far_action(x, charge, thread, along, near_same, near_across, k_e, d):
         dxi, dyi, dzi = d[i, 0], d[i, 1], d[i, 2]
         ax = ay = az = 0.0
         for k in range(i + 1, n):
-            if is_near(thread, along, i, k, near_same, near_across):
+            if is_near(thread, along, i, k, near_same, near_across, adjacent):
                 continue
             rx, ry, rz = xi - x[k, 0], yi - x[k, 1], zi - x[k, 2]
             ux, uy, uz = dxi - d[k, 0], dyi - d[k, 1], dzi - d[k, 2]
@@ -83,3 +92,37 @@ def far_action(x, charge, thread, along, near_same, near_across, k_e, d):
         y[i, 1] += ay
         y[i, 2] += az
     return y
+
+
+@njit(cache=True)
+def pair_forces(x, a, b, qq, jacobian):
+    """Local forces (m, 6) and, if ``jacobian``, Jacobians (m, 6, 6) of the pairs (a, b).
+
+    ``qq`` holds k_e q_a q_b per pair; also returns the closest pair (distance, index).
+    """
+    m = a.size
+    F = np.empty((m, 6))
+    J = np.empty((m, 6, 6)) if jacobian else np.empty((0, 6, 6))
+    d_min, p_min = np.inf, -1
+    for p in range(m):
+        i, k = a[p], b[p]
+        r0, r1, r2 = x[i, 0] - x[k, 0], x[i, 1] - x[k, 1], x[i, 2] - x[k, 2]
+        d2 = r0 * r0 + r1 * r1 + r2 * r2
+        d = np.sqrt(d2)
+        if d < d_min:
+            d_min, p_min = d, p
+        c3 = qq[p] / (d2 * d)
+        r = (r0, r1, r2)
+        for u in range(3):
+            F[p, u] = c3 * r[u]
+            F[p, 3 + u] = -c3 * r[u]
+        if jacobian:
+            c5 = 3.0 * c3 / d2
+            for u in range(3):
+                for v in range(3):
+                    K = (c3 if u == v else 0.0) - c5 * r[u] * r[v]
+                    J[p, u, v] = K
+                    J[p, 3 + u, 3 + v] = K
+                    J[p, u, 3 + v] = -K
+                    J[p, 3 + u, v] = -K
+    return F, J, d_min, p_min

@@ -18,7 +18,7 @@ import pytest
 from gossamer import RunFailure, StepContext, case_from_dict
 from gossamer.simulation import Simulation
 from gossamer.testing import check_term, perturbed_states, scene_for, step_context, term_force
-from gossamer_plugins.coulomb import Coulomb, along_threads, coulomb_nodes, near_pairs
+from gossamer_plugins.coulomb import Coulomb, along_threads, coulomb_nodes, near_pairs, neighbour_threads
 from gossamer_plugins.coulomb_kernels import is_near
 
 SPLIT = {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 0}
@@ -31,14 +31,15 @@ def case(count=3, nodes=8, spider=False, distribution="uniform", length=0.05):
 
 
 @pytest.mark.parametrize("near_same, near_across", [(0, -1), (1, 0), (3, 2), (0, 4)])
-@pytest.mark.parametrize("spider", [False, True])
-def test_near_pairs_are_exactly_the_pairs_the_kernels_skip(near_same, near_across, spider):
-    scene = scene_for(case(count=4, nodes=6, spider=spider))
+@pytest.mark.parametrize("spider, near_threads", [(False, 2), (True, 2), (False, 1), (True, 5)])
+def test_near_pairs_are_exactly_the_pairs_the_kernels_skip(near_same, near_across, spider, near_threads):
+    scene = scene_for(case(count=6, nodes=6, spider=spider))
     nodes = coulomb_nodes(scene)
     thread, along = scene.node_thread[nodes].astype(np.int64), along_threads(scene, nodes).astype(np.int64)
+    adjacent = neighbour_threads(scene, near_threads)
     brute = {(a, b) for a, b in itertools.combinations(range(nodes.size), 2)
-             if is_near.py_func(thread, along, a, b, near_same, near_across)}
-    found = near_pairs(thread, along, near_same, near_across)
+             if is_near.py_func(thread, along, a, b, near_same, near_across, adjacent)}
+    found = near_pairs(thread, along, near_same, near_across, adjacent)
     assert len(found) == len(brute)  # no pair twice
     assert set(map(tuple, found.tolist())) == brute
 
@@ -65,6 +66,17 @@ def test_the_check_sees_the_far_pairs_missing_from_the_near_jacobian():
         check_term(Coulomb, case(), config={**SPLIT, "jacobian": "near"})
 
 
+def test_neighbour_threads_of_the_polygon_layout_are_its_ring_neighbours():
+    scene = scene_for(case(count=8, nodes=6, length=0.5))
+    ring = neighbour_threads(scene, 2)[1:, 1:]
+    expected = np.zeros((8, 8), dtype=bool)
+    for t in range(8):
+        expected[t, (t + 1) % 8] = expected[t, (t - 1) % 8] = True
+    np.testing.assert_array_equal(ring, expected)
+    assert neighbour_threads(scene, 7).all()            # everyone: the spider row too
+    assert neighbour_threads(scene, 2)[0].all()
+
+
 def test_auto_switches_to_matrix_free_above_100_charged_nodes():
     small = Coulomb(scene_for(case(count=2, nodes=50, length=0.5)))
     large = Coulomb(scene_for(case(count=3, nodes=50, length=0.5)))
@@ -78,7 +90,7 @@ def test_far_pairs_closer_than_min_distance_are_refused():
     q = scene.q0.copy()
     step = StepContext(t_old=0.5, dt=0.01, q_old=q.copy(), v_old=np.zeros_like(q))
     a, b = 1, scene.nodes_per_thread + 6          # thread 0 position 0, thread 1 position 5: a far pair
-    assert not is_near.py_func(term.thread, term.along, a - 1, b - 1, 1, 0)
+    assert not is_near.py_func(term.thread, term.along, a - 1, b - 1, 1, 0, term.adjacent)
     scene.positions(q)[b] = scene.positions(q)[a] + [0.0, 4e-4, 0.0]
     with pytest.raises(RunFailure, match=rf"nodes {a} .* {b} .*0.0004 m apart .*t = 0\.51"):
         term.evaluate(q, step, jacobian=False)

@@ -1,0 +1,48 @@
+"""The benchmark runner: one scene per process, its table row, the scaling fit and plot."""
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.__main__ import fitted_exponent, numpy_all_pairs, plot_scaling
+from gossamer_plugins.coulomb_kernels import far_forces
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_runner_writes_one_row_per_scene(tmp_path):
+    table = tmp_path / "bench.csv"
+    done = subprocess.run([sys.executable, "-m", "benchmarks", "n2u", "--t-end", "0.002", "--csv", str(table)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    (row,) = list(csv.DictReader(open(table)))
+    assert row["scene"] == "n2u" and row["status"] == "finished"
+    assert float(row["t_end"]) == 0.002
+    newton, wall, steps = int(row["newton_its"]), float(row["wall_s"]), int(row["steps"])
+    assert newton >= steps >= 1
+    assert abs(float(row["ms_per_newton"]) - 1e3 * wall / newton) <= 0.01
+    assert float(row["numpy_ms"]) > 0.0 and float(row["peak_mb"]) > 0.0
+
+
+def test_scaling_fit_recovers_a_power_law_and_plots(tmp_path):
+    nodes = np.array([100, 200, 400, 800])
+    assert abs(fitted_exponent(nodes, 3e-3 * nodes ** 1.5) - 1.5) < 1e-12
+    rows = [{"scene": f"n{n // 100}{kind}", "status": "finished", "ms_per_step": 0.1 * n, "wall_per_sim_s": 1e-3 * n}
+            for n in nodes for kind in "tu"]
+    plot_scaling(rows, tmp_path / "scaling.png")
+    assert (tmp_path / "scaling.png").stat().st_size > 10_000
+
+
+def test_numpy_yardstick_times_the_all_pairs_sum_of_the_compiled_kernel():
+    n = 400
+    x = np.random.default_rng(0).standard_normal((n, 3))
+    charge = np.full(n, 1e-11)
+    ms, forces = numpy_all_pairs(x, charge, repeats=1)
+    thread, along = np.arange(n), np.zeros(n, dtype=np.int64)   # one node per thread, none adjacent
+    adjacent = np.eye(n + 1, dtype=np.bool_)
+    expected, *_ = far_forces(x, charge, thread, along, 0, -1, adjacent, 8.9875517923e9)
+    np.testing.assert_allclose(forces, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+    assert 0.0 < ms < 1e4
