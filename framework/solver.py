@@ -22,6 +22,8 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
 
 from .errors import CaseError
 
@@ -40,6 +42,7 @@ def init_petsc(argv=None):
 
 
 PREFIX = "gossamer_"
+ORDERINGS = ("nd", "rcm")  # LU orderings tried on each pattern (see NewtonSolver.cheapest_ordering)
 
 
 def flatten_options(table: dict, parent: str = "") -> dict[str, str]:
@@ -144,15 +147,17 @@ class NewtonSolver:
             "snes_max_funcs": str(100 * self.max_iterations),
             "ksp_type": "preonly",
             "pc_type": "lu",
-            # Measured: nested dissection for the tree-like rod pattern, reverse Cuthill-McKee
-            # (no fill beyond the band) once Coulomb's near pairs couple every layer.
-            "pc_factor_mat_ordering_type": "rcm" if assembler.matrix_free else "nd",
+            "pc_factor_mat_ordering_type": "nd",
             "pc_factor_shift_type": "inblocks",
         }
         if assembler.matrix_free:
             defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-6", "ksp_max_it": "100",
                              "ksp_gmres_restart": "100"})
-        defaults.update(flatten_options(solver_config.get("petsc", {})))
+        given = flatten_options(solver_config.get("petsc", {}))
+        if "pc_factor_mat_ordering_type" not in given and not PETSc.Options().hasName(
+                PREFIX + "pc_factor_mat_ordering_type"):
+            defaults["pc_factor_mat_ordering_type"] = self.cheapest_ordering()
+        defaults.update(given)
         self.options = defaults
         try:
             with ScopedOptions(PETSc, self.options):
@@ -165,6 +170,29 @@ class NewtonSolver:
         # (unless converged): evaluate both at once. Line searches with trial points do not.
         self.fused = self.snes.getLineSearch().getType() == "basic"
         self._cached = None
+
+    def cheapest_ordering(self, candidates=ORDERINGS) -> str:
+        """The LU ordering with the fewest factorisation flops on this Jacobian pattern.
+
+        Nested dissection suits the tree-like rod pattern; reverse Cuthill-McKee
+        the banded one where Coulomb's near pairs couple the threads layer by
+        layer. The pattern is fixed, so each of PETSc's orderings is applied to
+        it once and the factors' structure (no pivoting, as PETSc's LU) is
+        counted: deterministic, so a resumed run picks the same.
+        """
+        PETSc, a = self.PETSc, self.assembler
+        keep = (a.coo_rows >= 0) & (a.coo_cols >= 0)
+        pattern = sp.coo_matrix((np.ones(keep.sum()), (a.coo_rows[keep], a.coo_cols[keep])),
+                                shape=(a.n_free, a.n_free)).tocsr()
+        J = PETSc.Mat().createAIJ([a.n_free, a.n_free], csr=(pattern.indptr.astype(PETSc.IntType),
+                                  pattern.indices.astype(PETSc.IntType), pattern.data), comm=PETSc.COMM_SELF)
+        self.factor_flops = {}
+        for ordering in candidates:
+            rows, _ = J.getOrdering(ordering)
+            self.factor_flops[ordering] = factor_flops(pattern, rows.getIndices())
+            rows.destroy()
+        J.destroy()
+        return min(candidates, key=self.factor_flops.get)
 
     def _function(self, snes, x, f):
         try:
@@ -257,6 +285,23 @@ class JacobianOperator:
         s.J.mult(x, y)
         action = s.assembler.jacobian_action(self.q, s.step, x.getArray(readonly=True))
         y.setArray(y.getArray(readonly=True) + action)
+
+
+def factor_flops(pattern: sp.csr_matrix, order: np.ndarray) -> float:
+    """Multiply-adds of an LU factorisation without pivoting of ``pattern`` in ``order``.
+
+    Sum over pivots k of nnz(L[:, k]) nnz(U[k, :]); the values are a diagonally
+    dominant stand-in, so only the structure counts.
+    """
+    n = pattern.shape[0]
+    permuted = pattern[order][:, order].tocsc()
+    permuted.data[:] = 1e-3
+    permuted = (permuted + sp.identity(n, format="csc") * (10.0 * pattern.nnz)).tocsc()
+    lu = sla.splu(permuted, permc_spec="NATURAL", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True, "Equil": False})
+    column_L = np.diff(lu.L.tocsc().indptr).astype(float)
+    row_U = np.diff(lu.U.tocsr().indptr).astype(float)
+    return float(np.dot(column_L, row_U))
 
 
 def reason_name(PETSc, reason: int) -> str:

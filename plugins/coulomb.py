@@ -107,7 +107,7 @@ class Coulomb(ForceTerm):
                         "pairs in it, far pairs applied matrix-free (Newton-Krylov); near: far pairs left "
                         "out of the Jacobian (inexact Newton); auto: exact up to 100 charged nodes, else "
                         "matrix_free", None, ("auto", "exact", "matrix_free", "near")),
-        "near_nodes": Key("int", 3, "-", "near block: pairs on one thread whose positions along it differ "
+        "near_nodes": Key("int", 1, "-", "near block: pairs on one thread whose positions along it differ "
                           "by at most this many nodes", at_least(0)),
         "near_across": Key("int", 0, "-", "near block: pairs on two neighbouring threads whose positions "
                            "along them differ by at most this many nodes (-1: none)", at_least(-1)),
