@@ -78,20 +78,47 @@ def numpy_all_pairs(x, charge, k_e=8.9875517923e9, repeats=3):
     return 1e3 * best, forces
 
 
-def run_scene(name: str, t_end: float, extra: list[str]) -> dict:
-    """Run one scene in this process; the row of the table."""
+def wall_budget(seconds: float):
+    """A step observer that ends the scene once ``seconds`` of wall time are spent."""
+    from gossamer import RunFailure, hookimpl
+
+    start = time.perf_counter()
+
+    class WallBudget:
+        @hookimpl
+        def gossamer_step_done(self, event):
+            if time.perf_counter() - start > seconds:
+                raise RunFailure(f"{BUDGET} of {seconds:g} s spent at t = {event.t:.6g} s")
+
+    return WallBudget()
+
+
+BUDGET = "benchmark wall budget"
+
+
+def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = None) -> dict:
+    """Run one scene in this process; the row of the table.
+
+    With ``budget`` (wall s) the scene stops after the first step past it, and
+    the row holds what was done up to there (status 'budget', t_end reached).
+    """
+    from gossamer.plugins import plugin_manager
     from gossamer.simulation import Simulation
     from gossamer.solver import init_petsc
 
     init_petsc([])
-    sim = Simulation(scene_case(name, t_end, extra), None, echo=False)
+    manager = plugin_manager()
+    if budget:
+        manager.register(wall_budget(budget))
+    sim = Simulation(scene_case(name, t_end, extra), None, manager=manager, echo=False)
     nodes = sim.scene.charged_nodes
     x0 = sim.scene.positions(sim.scene.q0)[nodes]
     numpy_ms = numpy_all_pairs(x0, sim.scene.charge[nodes])[0] if nodes.size <= 3200 else None
     summary = sim.run()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     wall = summary["wall_time"]
-    return {"scene": name, "status": summary["status"], "t_end": summary["t_end"],
+    status = "budget" if BUDGET in summary["message"] else summary["status"]
+    return {"scene": name, "status": status, "t_end": summary["t_end"],
             "wall_s": round(wall, 3), "cpu_s": round(summary["cpu_time"], 3),
             "steps": summary["steps"], "rejected": summary["rejected_steps"],
             "newton_its": summary["newton_iterations"], "linear_its": summary["linear_iterations"],
@@ -102,9 +129,11 @@ def run_scene(name: str, t_end: float, extra: list[str]) -> dict:
             "terminal_velocity": summary["terminal_velocity"], "tip_spread": summary["tip_spread"]}
 
 
-def run_in_child(name: str, t_end: float, extra: list[str], timeout: float) -> dict:
+def run_in_child(name: str, t_end: float, extra: list[str], timeout: float, budget: float | None) -> dict:
     """One scene in a fresh process, so each peak memory is the scene's own."""
     command = [sys.executable, "-m", "benchmarks", "--child", name, "--t-end", str(t_end)]
+    if budget:
+        command += ["--budget", str(budget)]
     for item in extra:
         command += ["--set", item]
     t0 = time.perf_counter()
@@ -159,7 +188,8 @@ def plot_scaling(rows: list[dict], path: Path) -> None:
     for ax in axes:
         ax.grid(True, which="both", alpha=0.3)
         ax.legend()
-    fig.suptitle("Cost against problem size (one core, N_t = 100, 2.5 nC per thread)")
+    fig.suptitle("Cost against problem size (one core, N_t = 100, 2.5 nC per thread, first "
+                 f"{max(r['t_end'] for r in rows if r.get('status') == 'finished'):g} s)")
     fig.savefig(path, dpi=120)
 
 
@@ -169,7 +199,9 @@ def main(argv=None) -> int:
     parser.add_argument("--t-end", type=float, default=1.0)
     parser.add_argument("--csv", default=None, help="append rows to this CSV")
     parser.add_argument("--set", action="append", default=[], help="extra case override")
-    parser.add_argument("--timeout", type=float, default=1800.0, help="wall seconds per scene")
+    parser.add_argument("--timeout", type=float, default=3600.0, help="wall seconds per scene before it is killed")
+    parser.add_argument("--budget", type=float, default=None,
+                        help="wall seconds per scene: stop after the step past it and report what was done")
     parser.add_argument("--scaling", action="store_true",
                         help=f"the scaling series: n_t in {SCALING_THREADS}, tip and uniform")
     parser.add_argument("--max-threads", type=int, default=100, help="scaling: largest n_t")
@@ -178,7 +210,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     if args.child:
-        print(json.dumps(run_scene(args.child, args.t_end, args.set)), flush=True)
+        print(json.dumps(run_scene(args.child, args.t_end, args.set, args.budget)), flush=True)
         return 0
     scenes = args.scenes
     if args.scaling:
@@ -186,7 +218,7 @@ def main(argv=None) -> int:
     rows = []
     print(" ".join(f"{c:>12s}" for c in SHOWN), flush=True)
     for name in scenes:
-        row = run_in_child(name, args.t_end, args.set, args.timeout)
+        row = run_in_child(name, args.t_end, args.set, args.timeout, args.budget)
         rows.append(row)
         print(" ".join(f"{str(row.get(c, '')):>12s}" for c in SHOWN), flush=True)
     if args.csv:

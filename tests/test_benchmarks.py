@@ -27,10 +27,18 @@ def test_runner_writes_one_row_per_scene(tmp_path):
     assert float(row["numpy_ms"]) > 0.0 and float(row["peak_mb"]) > 0.0
 
 
+def test_a_wall_budget_ends_the_scene_and_keeps_what_was_done():
+    from benchmarks.__main__ import run_scene
+
+    row = run_scene("n2u", 1.0, [], budget=1e-9)       # spent after the first step
+    assert row["status"] == "budget"
+    assert row["steps"] == 1 and 0.0 < row["t_end"] < 1.0
+
+
 def test_scaling_fit_recovers_a_power_law_and_plots(tmp_path):
     nodes = np.array([100, 200, 400, 800])
     assert abs(fitted_exponent(nodes, 3e-3 * nodes ** 1.5) - 1.5) < 1e-12
-    rows = [{"scene": f"n{n // 100}{kind}", "status": "finished", "ms_per_step": 0.1 * n, "wall_per_sim_s": 1e-3 * n}
+    rows = [{"scene": f"n{n // 100}{kind}", "status": "finished", "t_end": 1.0, "ms_per_step": 0.1 * n, "wall_per_sim_s": 1e-3 * n}
             for n in nodes for kind in "tu"]
     plot_scaling(rows, tmp_path / "scaling.png")
     assert (tmp_path / "scaling.png").stat().st_size > 10_000
