@@ -13,7 +13,7 @@ import numpy as np
 from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
 
-from .coulomb_kernels import far_action, far_forces, pair_forces
+from .coulomb_kernels import far_forces, pair_action, pair_forces, row_action
 
 EXACT_UP_TO = 100  # charged nodes: 'auto' keeps every pair in the Jacobian up to this many
 
@@ -202,11 +202,16 @@ class Coulomb(ForceTerm):
         return [(F, J), (far, None)]
 
     def jacobian_action(self, q, step, dq):
-        """(dF/dq) dq of the far pairs (block 1), per charged node (N per unit of dq); block 0 is in COO."""
+        """(dF/dq) dq of the far pairs (block 1), per charged node (N per unit of dq); block 0 is in COO.
+
+        All pairs row by row, less the near pairs (their share is ~eps of the
+        near coupling, far below the Krylov tolerance).
+        """
         x = self.scene.positions(q)[self.nodes]
         d = dq[self.node_stencils]
-        return [None, far_action(x, self.charge, self.thread, self.along, self.near_same,
-                                 self.near_across, self.adjacent, self.k_e, np.ascontiguousarray(d))]
+        total = row_action(*np.ascontiguousarray(x.T), self.charge, self.k_e, *np.ascontiguousarray(d.T))
+        return [None, total - pair_action(np.ascontiguousarray(x), self.pair_a, self.pair_b, self.qq,
+                                          np.ascontiguousarray(d))]
 
 
 @hookimpl

@@ -19,7 +19,7 @@ from gossamer import RunFailure, StepContext, case_from_dict
 from gossamer.simulation import Simulation
 from gossamer.testing import check_term, perturbed_states, scene_for, step_context, term_force
 from gossamer_plugins.coulomb import Coulomb, along_threads, coulomb_nodes, near_pairs, neighbour_threads
-from gossamer_plugins.coulomb_kernels import is_near
+from gossamer_plugins.coulomb_kernels import far_action, is_near
 
 SPLIT = {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 0}
 
@@ -125,3 +125,16 @@ def test_newton_krylov_and_inexact_newton_reach_the_exact_newton_states():
             assert other["linear_iterations"] > other["newton_iterations"]  # GMRES did work
         else:  # inexact Newton: a few more iterations, never many more
             assert exact["newton_iterations"] <= other["newton_iterations"] <= 2 * exact["newton_iterations"]
+
+
+def test_row_action_less_the_near_pairs_is_the_far_pair_action():
+    """The production action (all rows, near pairs taken out) against the far-pair loop it replaces."""
+    scene = scene_for(case(count=5, nodes=12, length=0.5))
+    term = Coulomb(scene, SPLIT)
+    q = perturbed_states(scene, "bent", seed=7)
+    step = step_context(scene, q)
+    dq = np.random.default_rng(3).standard_normal(scene.ndof)
+    (_, fast), x = term.jacobian_action(q, step, dq), scene.positions(q)[term.nodes]
+    reference = far_action(np.ascontiguousarray(x), term.charge, term.thread, term.along, term.near_same,
+                           term.near_across, term.adjacent, term.k_e, np.ascontiguousarray(dq[term.node_stencils]))
+    np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
