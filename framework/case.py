@@ -134,7 +134,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_steps": Key("int", 500, "-", "terminal mode: pseudo-time steps (accepted and rejected) before the "
                          "solve gives up", at_least(1)),
         "growth_max": Key("float", 10.0, "-", "terminal mode: largest factor the pseudo-time step grows by "
-                          "per step (from time.dt_initial; dt x res_old/res_new, at least x2 after an easy step)", at_least(1.0001)),
+                          "per step (from time.dt_initial; dt x res_old/res_new, at least x2 after an easy step)",
+                          at_least(1.0001)),
         "dt_max": Key("float", 1e4, "s", "terminal mode: largest pseudo-time step", positive),
         "stability": Key("bool", True, "-", "terminal mode: check the state's slowest modes for stability and "
                          "leave an unstable state along its unstable mode"),

@@ -29,9 +29,9 @@ from gossamer.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "docs" / "results" / "terminal_validation.csv"
-COLUMNS = ["distribution", "n_t", "N_t", "march_t_end", "march_perturb", "march_v", "terminal_v", "v_rel_diff", "march_tip_spread",
-           "terminal_tip_spread", "tip_spread_rel_diff", "march_settle_dv", "march_settle_dspread", "march_wall",
-           "terminal_wall", "speed_up", "terminal_steps", "terminal_newton", "terminal_status"]
+COLUMNS = ["distribution", "n_t", "N_t", "march_t_end", "march_perturb", "march_v", "terminal_v", "v_rel_diff",
+           "march_tip_spread", "terminal_tip_spread", "tip_spread_rel_diff", "march_settle_dv", "march_settle_dspread",
+           "march_wall", "terminal_wall", "speed_up", "terminal_steps", "terminal_newton", "terminal_status"]
 
 
 class Track:
@@ -139,12 +139,13 @@ def main(argv=None) -> int:
         writer.writeheader()
         writer.writerows(rows)
     print()
-    print("| charge | n_t | N_t | march (s) | v march (m/s) | v terminal (m/s) | rel. diff | spread march | spread terminal "
-          "| rel. diff | march settled (dv, dspread over last s) | wall march (s) | wall terminal (s) | speed-up |")
+    print("| charge | n_t | N_t | march (s) | v march (m/s) | v terminal (m/s) | rel. diff | spread march "
+          "| spread terminal | rel. diff | march settled (dv, dspread over last s) | wall march (s) | wall terminal (s) | speed-up |")
     print("|" + "---|" * 14)
     fmt = lambda v, f: "-" if v is None else format(v, f)  # noqa: E731
     for r in rows:
-        print(f"| {r['distribution']} | {r['n_t']} | {r['N_t']} | {r['march_t_end']:g} | {r['march_v']:.7f} | {r['terminal_v']:.7f} | "
+        print(f"| {r['distribution']} | {r['n_t']} | {r['N_t']} | {r['march_t_end']:g} | {r['march_v']:.7f} | "
+              f"{r['terminal_v']:.7f} | "
               f"{fmt(r['v_rel_diff'], '+.1e')} | {r['march_tip_spread']:.5f} | {r['terminal_tip_spread']:.5f} | "
               f"{fmt(r['tip_spread_rel_diff'], '+.1e')} | {fmt(r['march_settle_dv'], '.0e')}, "
               f"{fmt(r['march_settle_dspread'], '.0e')} | {r['march_wall']:.1f} | {r['terminal_wall']:.2f} | "
