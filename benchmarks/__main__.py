@@ -44,8 +44,9 @@ SCENES = {
 SCALING_THREADS = (1, 2, 4, 8, 16, 32, 64, 100)
 
 COLUMNS = ["scene", "status", "t_end", "wall_s", "cpu_s", "steps", "rejected", "newton_its", "linear_its",
-           "peak_mb", "wall_per_sim_s", "ms_per_step", "ms_per_newton", "numpy_ms", "terminal_velocity", "tip_spread"]
-SHOWN = COLUMNS[:14]
+           "newton_per_step", "dt_max_used", "peak_mb", "wall_per_sim_s", "ms_per_step", "ms_per_newton", "numpy_ms",
+           "terminal_velocity", "tip_spread"]
+SHOWN = COLUMNS[:16]
 
 
 def scene_case(name: str, t_end: float, extra: list[str]):
@@ -122,6 +123,8 @@ def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = 
             "wall_s": round(wall, 3), "cpu_s": round(summary["cpu_time"], 3),
             "steps": summary["steps"], "rejected": summary["rejected_steps"],
             "newton_its": summary["newton_iterations"], "linear_its": summary["linear_iterations"],
+            "newton_per_step": round(summary["newton_iterations"] / max(summary["steps"], 1), 2),
+            "dt_max_used": summary["dt_max_used"],
             "peak_mb": round(peak, 1), "wall_per_sim_s": round(wall / max(summary["t_end"], 1e-12), 3),
             "ms_per_step": round(1e3 * wall / max(summary["steps"], 1), 2),
             "ms_per_newton": round(1e3 * wall / max(summary["newton_iterations"], 1), 2),

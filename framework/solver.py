@@ -151,7 +151,7 @@ class NewtonSolver:
             "pc_factor_shift_type": "inblocks",
         }
         if assembler.matrix_free:
-            defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-6", "ksp_max_it": "100",
+            defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-4", "ksp_max_it": "100",
                              "ksp_gmres_restart": "100"})
         given = flatten_options(solver_config.get("petsc", {}))
         if "pc_factor_mat_ordering_type" not in given and not PETSc.Options().hasName(

@@ -1,0 +1,98 @@
+"""Cost of the pieces of one Newton iteration of a benchmark scene, at its start state.
+
+    .venv/bin/python benchmarks/components.py S100u [--set KEY=VALUE ...]
+
+Prints the set-up time (scene, terms, pattern, LU ordering), each force term's
+evaluation with its Jacobian, the whole residual and Jacobian, one LU
+factorisation of the sparse part, one matrix-free Jacobian action (uniform
+charge above 100 charged nodes) and the peak memory. One core; no time step
+is taken, so even S100u answers in about two minutes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+
+
+def best_ms(function, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        function()
+        best = min(best, time.perf_counter() - t0)
+    return 1e3 * best
+
+
+def peak_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="benchmarks/components.py")
+    parser.add_argument("scene")
+    parser.add_argument("--set", action="append", default=[])
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+
+    from benchmarks.__main__ import scene_case
+    from gossamer.simulation import Simulation
+    from gossamer.solver import init_petsc
+
+    PETSc = init_petsc([])
+    t0 = time.perf_counter()
+    sim = Simulation(scene_case(args.scene, 1.0, args.set), None, echo=False)
+    solver, assembler = sim.solver, sim.assembler
+    ordering = solver.options["pc_factor_mat_ordering_type"]
+    print(f"{args.scene}: {assembler.n_free} unknowns, {assembler.n_values} Jacobian entries; set-up "
+          f"{time.perf_counter() - t0:.2f} s (LU ordering {ordering}); peak {peak_mb():.0f} MB")
+    integ = sim.integrator
+    step = integ.context(integ.dt)
+    for term in sim.terms:
+        term.begin_step(integ.q, step)
+    q = integ.q.copy()
+    for term in sim.terms:
+        print(f"  {term.name:20s} {best_ms(lambda: term.evaluate(q, step, jacobian=True), args.repeats):9.2f} ms")
+    ms = best_ms(lambda: assembler.residual_and_jacobian(q, step), args.repeats)
+    print(f"  {'residual + Jacobian':20s} {ms:9.2f} ms")
+    _, values = assembler.residual_and_jacobian(q, step)
+    J = solver.J
+    J.setValuesCOO(values, addv=PETSc.InsertMode.INSERT_VALUES)
+    J.assemble()
+    ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
+    ksp.setOperators(J)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("lu")
+    pc.setFactorOrdering(ordering)
+    pc.setFactorShift(PETSc.Mat.FactorShiftType.INBLOCKS)
+    t0 = time.perf_counter()
+    ksp.setUp()
+    factor = pc.getFactorMatrix().getInfo()["nz_used"]
+    print(f"  {'LU factorisation':20s} {1e3 * (time.perf_counter() - t0):9.2f} ms ({factor:.0f} factor entries)")
+    b = J.createVecLeft()
+    b.set(1.0)
+    x = b.duplicate()
+    print(f"  {'LU solve':20s} {best_ms(lambda: ksp.solve(b, x), args.repeats):9.2f} ms")
+    if assembler.matrix_free:
+        du = np.random.default_rng(0).standard_normal(assembler.n_free)
+        ms = best_ms(lambda: assembler.jacobian_action(q, step, du), args.repeats)
+        print(f"  {'Jacobian action':20s} {ms:9.2f} ms")
+    print(f"peak memory {peak_mb():.0f} MB")
+    ksp.destroy()
+    solver.destroy()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
