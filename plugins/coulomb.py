@@ -13,7 +13,7 @@ import numpy as np
 from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
 
-from .coulomb_kernels import far_forces, pair_action, pair_forces, row_action
+from .coulomb_kernels import far_forces, pair_action, pair_forces, row_action, row_forces
 
 EXACT_UP_TO = 100  # charged nodes: 'auto' keeps every pair in the Jacobian up to this many
 
@@ -87,7 +87,8 @@ class Coulomb(ForceTerm):
     - ``matrix_free``: the near pairs (positions along the threads within
       ``near_nodes`` on one thread, ``near_across`` between threads) as exact
       pair stencils, the far pairs as one force per node from a compiled
-      all-pairs kernel, and their Jacobian applied matrix-free: Newton-Krylov
+      all-pairs kernel (all pairs row by row, less the near ones), and their
+      Jacobian applied matrix-free: Newton-Krylov
       with the exact Jacobian, the sparse part as preconditioner;
     - ``near``: as matrix_free but the far pairs leave the Jacobian
       altogether (inexact Newton, exact residual);
@@ -195,11 +196,19 @@ class Coulomb(ForceTerm):
         J = J if jacobian else None
         if not self.split:
             return [(F, J)]
-        far, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
-                                  self.near_across, self.adjacent, self.k_e)
-        if d < self.min_distance:
-            self.refuse(x_all, d, self.nodes[i], self.nodes[k], step)
-        return [(F, J), (far, None)]
+        total, r2_min = row_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e)
+        if r2_min < self.min_distance ** 2:  # a far pair (the near ones passed): find it
+            _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
+                                    self.near_across, self.adjacent, self.k_e)
+            if d < self.min_distance:
+                self.refuse(x_all, d, self.nodes[i], self.nodes[k], step)
+        return [(F, J), (total - self.node_sums(F), None)]
+
+    def node_sums(self, F):
+        """Per charged node (n, 3), the sum of the pair forces F (n_pairs, 6) acting on it."""
+        n = self.nodes.size
+        return np.stack([np.bincount(self.pair_a, F[:, u], n) + np.bincount(self.pair_b, F[:, 3 + u], n)
+                         for u in range(3)], axis=1)
 
     def jacobian_action(self, q, step, dq):
         """(dF/dq) dq of the far pairs (block 1), per charged node (N per unit of dq); block 0 is in COO.

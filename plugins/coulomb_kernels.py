@@ -162,6 +162,39 @@ def row_action(px, py, pz, charge, k_e, dx, dy, dz):
     return out
 
 
+@njit(**FAST)
+def row_forces(px, py, pz, charge, k_e):
+    """Forces (n, 3) summed over all k != i, and the smallest squared distance of any pair (m^2).
+
+    Row by row without branches, as :func:`row_action`; the near pairs' share
+    is taken out by the caller (their forces come from :func:`pair_forces`).
+    Two distinct nodes at one point give r2_min = 0, which the caller refuses.
+    """
+    n = px.shape[0]
+    out = np.empty((n, 3))
+    r2_min = np.inf
+    for i in range(n):
+        xi, yi, zi = px[i], py[i], pz[i]
+        ax = ay = az = 0.0
+        row_min = np.inf
+        for k in range(n):
+            rx, ry, rz = xi - px[k], yi - py[k], zi - pz[k]
+            r2 = rx * rx + ry * ry + rz * rz
+            own = 1.0 * (k == i)
+            inv2 = 1.0 / (r2 + own)
+            c3 = (1.0 - own) * charge[k] * inv2 * np.sqrt(inv2)
+            ax += c3 * rx
+            ay += c3 * ry
+            az += c3 * rz
+            row_min = min(row_min, r2 + own * 1e300)
+        r2_min = min(r2_min, row_min)
+        s = k_e * charge[i]
+        out[i, 0] = s * ax
+        out[i, 1] = s * ay
+        out[i, 2] = s * az
+    return out, r2_min
+
+
 @njit(cache=True)
 def pair_action(x, a, b, qq, d):
     """(dF/dx) d (n, 3) of the pairs (a, b) alone, ``qq`` = k_e q_a q_b per pair."""

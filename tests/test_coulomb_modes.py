@@ -19,7 +19,7 @@ from gossamer import RunFailure, StepContext, case_from_dict
 from gossamer.simulation import Simulation
 from gossamer.testing import check_term, perturbed_states, scene_for, step_context, term_force
 from gossamer_plugins.coulomb import Coulomb, along_threads, coulomb_nodes, near_pairs, neighbour_threads
-from gossamer_plugins.coulomb_kernels import far_action, is_near
+from gossamer_plugins.coulomb_kernels import far_action, far_forces, is_near, row_forces
 
 SPLIT = {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 0}
 
@@ -138,3 +138,21 @@ def test_row_action_less_the_near_pairs_is_the_far_pair_action():
     reference = far_action(np.ascontiguousarray(x), term.charge, term.thread, term.along, term.near_same,
                            term.near_across, term.adjacent, term.k_e, np.ascontiguousarray(dq[term.node_stencils]))
     np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
+
+
+def test_row_forces_less_the_near_pairs_are_the_far_pair_forces():
+    """The production far forces (all rows, near pairs taken out) against the far-pair loop."""
+    scene = scene_for(case(count=5, nodes=12, length=0.5))
+    term = Coulomb(scene, SPLIT)
+    q = perturbed_states(scene, "bent", seed=11)
+    [(_, _), (fast, jacobian)] = term.evaluate(q, step_context(scene, q))
+    x = np.ascontiguousarray(scene.positions(q)[term.nodes])
+    reference, d_far, *_ = far_forces(x, term.charge, term.thread, term.along, term.near_same,
+                                      term.near_across, term.adjacent, term.k_e)
+    assert jacobian is None
+    np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
+    _, r2_min = row_forces(*np.ascontiguousarray(x.T), term.charge, term.k_e)
+    all_pairs = np.linalg.norm(x[:, None] - x[None], axis=2)[np.triu_indices(len(x), 1)]
+    assert np.sqrt(r2_min) == pytest.approx(all_pairs.min(), rel=1e-12)
+    assert d_far >= np.sqrt(r2_min)
+
