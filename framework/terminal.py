@@ -299,23 +299,40 @@ class TerminalSolver:
         return res
 
     def growth_rate(self, V: np.ndarray, k: int = 12) -> tuple[float, tuple | None]:
-        """Largest growth rate (1/s) among the slow modes of C d(delta)/dt = -K delta about the state.
+        """Largest growth rate (1/s) among the slow modes of :meth:`slow_modes`, and that mode.
+
+        The rigid rotation about the vertical (lambda = 0) is left out. Returns (0, None) when
+        all are stable.
+        """
+        lam, X, pos, sigma = self.slow_modes(V, k)
+        keep = np.abs(lam) > 1e-6 * sigma  # the rotation about the vertical and other neutral modes
+        if not keep.any() or lam[keep].real.max() <= 1e-6 * sigma:
+            return 0.0, None
+        i = np.flatnonzero(keep)[np.argmax(lam[keep].real)]
+        return float(lam[i].real), (pos, np.real(X[:, i]))
+
+    def slow_modes(self, V: np.ndarray, k: int = 12):
+        """The k eigenvalues lambda (1/s) of C d(delta)/dt = -K delta nearest sigma = |V|/l_t.
 
         K = -dF/dq and C = -dF/dv (positions only, scaled rows) come from the assembled
-        backward-Euler Jacobian J(dt) = M/dt^2 + C/dt + K at dt = 1 and 1/2 s with v = V.
-        The k eigenvalues lambda of K x = -lambda C x nearest sigma = |V|/l_t (1/s) are found
-        by shift-invert: unstable modes slower than about 2 sigma come first. The rigid rotation
-        about the vertical (lambda = 0) is left out. Returns (0, None) when all are stable.
+        backward-Euler Jacobian J(dt) = M/dt^2 + C/dt + K at dt = 1 and 1/2 s with v = V,
+        plus, where a term applies part of its Jacobian matrix-free (Coulomb's far pairs), that
+        action, which belongs to K. Shift-invert: (K + sigma C)^-1 C x = x / (sigma - lambda),
+        the inverse by LU of the assembled part, or GMRES preconditioned by it (to 1e-8) when
+        there is an action; unstable modes slower than about 2 sigma come first.
+        Returns (lambda, eigenvectors, position rows, sigma).
         """
         import scipy.sparse as sp
-        from scipy.sparse.linalg import LinearOperator, eigs, splu
+        from scipy.sparse.linalg import LinearOperator, eigs, gmres, splu
 
         asm, q, integ = self.assembler, self.integ.q, self.integ
         v = self.uniform_velocity(V)
         pos = np.flatnonzero(self.scene.position_dof[asm.free])
         n = pos.size
+        sigma = max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
         if n < 4:
-            return 0.0, None
+            return np.zeros(0), np.zeros((n, 0)), pos, sigma
+        step = StepContext(integ.t, 1.0, q - v, v)
 
         def jacobian(dt):
             _, values = asm.residual_and_jacobian(q, StepContext(integ.t, dt, q - dt * v, v))
@@ -324,16 +341,31 @@ class TerminalSolver:
         mass = sp.diags((asm.inertia_mass / asm.row_scale[asm.free])[pos])
         A1, A2 = jacobian(1.0) - mass, jacobian(0.5) - 4.0 * mass
         C, K = (A2 - A1).tocsc(), (2.0 * A1 - A2).tocsc()
-        sigma = max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
-        lu = splu((K + sigma * C).tocsc())
-        op = LinearOperator((n, n), matvec=lambda x: lu.solve(C @ x), dtype=float)
-        theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-10, maxiter=20 * n)
-        lam = sigma - 1.0 / theta  # K x = -lambda C x  <=>  (K + sigma C)^-1 C x = x / (sigma - lambda)
-        keep = np.abs(lam) > 1e-6 * sigma  # the rotation about the vertical and other neutral modes
-        if not keep.any() or lam[keep].real.max() <= 1e-6 * sigma:
-            return 0.0, None
-        i = np.flatnonzero(keep)[np.argmax(lam[keep].real)]
-        return float(lam[i].real), (pos, np.real(X[:, i]))
+        shifted = (K + sigma * C).tocsc()
+        lu = splu(shifted)
+        if asm.matrix_free:
+            def shifted_times(x):
+                du = np.zeros(asm.n_free)
+                du[pos] = x
+                return shifted @ x + asm.jacobian_action(q, step, du)[pos]
+
+            full = LinearOperator((n, n), matvec=shifted_times, dtype=float)
+            preconditioner = LinearOperator((n, n), matvec=lu.solve, dtype=float)
+
+            # Below 1e-8 the action's round-off, amplified by the near-neutral modes, stalls GMRES.
+            def inverse(b):
+                y, info = gmres(full, b, rtol=1e-8, atol=0.0, restart=100, maxiter=20, M=preconditioner)
+                miss = np.linalg.norm(b - full @ y) / max(np.linalg.norm(b), np.finfo(float).tiny)
+                if info != 0 and miss > 1e-6:
+                    raise RunFailure(f"stability check: GMRES on the shifted Jacobian reached only {miss:.2g} "
+                                     f"(relative) in 2000 iterations. Fix: set terminal.stability = false, or "
+                                     f"[plugins.coulomb] jacobian = \"exact\" for this size")
+                return y
+        else:
+            inverse = lu.solve
+        op = LinearOperator((n, n), matvec=lambda x: inverse(C @ x), dtype=float)
+        theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-8 if asm.matrix_free else 1e-10, maxiter=20 * n)
+        return sigma - 1.0 / theta, X, pos, sigma
 
     def perturb(self, mode) -> None:
         """Displace the nodes along an unstable mode, the largest node moving 1e-3 l_t."""

@@ -13,7 +13,7 @@ import numpy as np
 from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
 
-from .coulomb_kernels import far_forces, pair_action, pair_forces, row_action, row_forces
+from .coulomb_kernels import all_pairs_action, all_pairs_forces, far_forces, pair_action, pair_forces
 
 EXACT_UP_TO = 100  # charged nodes: 'auto' keeps every pair in the Jacobian up to this many
 
@@ -87,7 +87,7 @@ class Coulomb(ForceTerm):
     - ``matrix_free``: the near pairs (positions along the threads within
       ``near_nodes`` on one thread, ``near_across`` between threads) as exact
       pair stencils, the far pairs as one force per node from a compiled
-      all-pairs kernel (all pairs row by row, less the near ones), and their
+      all-pairs kernel (every pair once, less the near ones), and their
       Jacobian applied matrix-free: Newton-Krylov
       with the exact Jacobian, the sparse part as preconditioner;
     - ``near``: as matrix_free but the far pairs leave the Jacobian
@@ -196,7 +196,7 @@ class Coulomb(ForceTerm):
         J = J if jacobian else None
         if not self.split:
             return [(F, J)]
-        total, r2_min = row_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e)
+        total, r2_min = all_pairs_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e)
         if r2_min < self.min_distance ** 2:  # a far pair (the near ones passed): find it
             _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
                                     self.near_across, self.adjacent, self.k_e)
@@ -213,12 +213,12 @@ class Coulomb(ForceTerm):
     def jacobian_action(self, q, step, dq):
         """(dF/dq) dq of the far pairs (block 1), per charged node (N per unit of dq); block 0 is in COO.
 
-        All pairs row by row, less the near pairs (their share is ~eps of the
+        Every pair once, less the near pairs (their share is ~eps of the
         near coupling, far below the Krylov tolerance).
         """
         x = self.scene.positions(q)[self.nodes]
         d = dq[self.node_stencils]
-        total = row_action(*np.ascontiguousarray(x.T), self.charge, self.k_e, *np.ascontiguousarray(d.T))
+        total = all_pairs_action(*np.ascontiguousarray(x.T), self.charge, self.k_e, *np.ascontiguousarray(d.T))
         return [None, total - pair_action(np.ascontiguousarray(x), self.pair_a, self.pair_b, self.qq,
                                           np.ascontiguousarray(d))]
 

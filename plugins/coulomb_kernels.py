@@ -129,70 +129,74 @@ def pair_forces(x, a, b, qq, jacobian):
 
 
 @njit(**FAST)
-def row_action(px, py, pz, charge, k_e, dx, dy, dz):
-    """The Jacobian action (dF/dx) d (n, 3) summed over all k != i.
+def all_pairs_action(px, py, pz, charge, k_e, dx, dy, dz):
+    """The Jacobian action (dF/dx) d (n, 3) of every pair i < k, near ones included.
 
-    Row by row over every k without branches, so the loop vectorises (1.7x
-    faster than :func:`far_action`'s pair loop); the near pairs are then taken
-    out with :func:`pair_action`. Positions and d come as separate x, y, z
-    arrays (m). Coincident nodes contribute zero: the force evaluation at the
-    same state has refused them already.
+    One branch-free pass over the upper triangle: the row's sum is a register
+    reduction and the partners' shares go to separate x, y, z accumulators,
+    so each pair is visited once and the loop has no branch to stop the
+    compiler (1.4x faster than a full row-by-row pass over all k). The near
+    pairs are then taken out with :func:`pair_action`. Positions and d come
+    as separate x, y, z arrays (m). Coincident nodes give inf/NaN: the force
+    evaluation at the same state has refused them already.
     """
     n = px.shape[0]
-    out = np.empty((n, 3))
+    y0, y1, y2 = np.zeros(n), np.zeros(n), np.zeros(n)
     for i in range(n):
-        xi, yi, zi = px[i], py[i], pz[i]
-        ui, vi, wi = dx[i], dy[i], dz[i]
+        xi, yi, zi, ui, vi, wi, qi = px[i], py[i], pz[i], dx[i], dy[i], dz[i], charge[i]
         ax = ay = az = 0.0
-        for k in range(n):
+        for k in range(i + 1, n):
             rx, ry, rz = xi - px[k], yi - py[k], zi - pz[k]
             ux, uy, uz = ui - dx[k], vi - dy[k], wi - dz[k]
-            r2 = rx * rx + ry * ry + rz * rz
-            zero = 1.0 * (r2 == 0.0)
-            inv2 = 1.0 / (r2 + zero)
-            c3 = (1.0 - zero) * charge[k] * inv2 * np.sqrt(inv2)
+            inv2 = 1.0 / (rx * rx + ry * ry + rz * rz)
+            c3 = qi * charge[k] * inv2 * np.sqrt(inv2)
             c5 = 3.0 * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
-            ax += c3 * ux - c5 * rx
-            ay += c3 * uy - c5 * ry
-            az += c3 * uz - c5 * rz
-        s = k_e * charge[i]
-        out[i, 0] = s * ax
-        out[i, 1] = s * ay
-        out[i, 2] = s * az
-    return out
+            ex, ey, ez = c3 * ux - c5 * rx, c3 * uy - c5 * ry, c3 * uz - c5 * rz
+            ax += ex
+            ay += ey
+            az += ez
+            y0[k] -= ex
+            y1[k] -= ey
+            y2[k] -= ez
+        y0[i] += ax
+        y1[i] += ay
+        y2[i] += az
+    return k_e * np.stack((y0, y1, y2), axis=1)
 
 
 @njit(**FAST)
-def row_forces(px, py, pz, charge, k_e):
-    """Forces (n, 3) summed over all k != i, and the smallest squared distance of any pair (m^2).
+def all_pairs_forces(px, py, pz, charge, k_e):
+    """Forces (n, 3) of every pair i < k, near ones included, and the smallest squared distance (m^2).
 
-    Row by row without branches, as :func:`row_action`; the near pairs' share
-    is taken out by the caller (their forces come from :func:`pair_forces`).
+    The same upper-triangle pass as :func:`all_pairs_action`; the near pairs'
+    share is taken out by the caller (their forces come from :func:`pair_forces`).
     Two distinct nodes at one point give r2_min = 0, which the caller refuses.
     """
     n = px.shape[0]
-    out = np.empty((n, 3))
+    f0, f1, f2 = np.zeros(n), np.zeros(n), np.zeros(n)
     r2_min = np.inf
     for i in range(n):
-        xi, yi, zi = px[i], py[i], pz[i]
+        xi, yi, zi, qi = px[i], py[i], pz[i], charge[i]
         ax = ay = az = 0.0
         row_min = np.inf
-        for k in range(n):
+        for k in range(i + 1, n):
             rx, ry, rz = xi - px[k], yi - py[k], zi - pz[k]
             r2 = rx * rx + ry * ry + rz * rz
-            own = 1.0 * (k == i)
-            inv2 = 1.0 / (r2 + own)
-            c3 = (1.0 - own) * charge[k] * inv2 * np.sqrt(inv2)
-            ax += c3 * rx
-            ay += c3 * ry
-            az += c3 * rz
-            row_min = min(row_min, r2 + own * 1e300)
+            inv2 = 1.0 / r2
+            c3 = qi * charge[k] * inv2 * np.sqrt(inv2)
+            ex, ey, ez = c3 * rx, c3 * ry, c3 * rz
+            ax += ex
+            ay += ey
+            az += ez
+            f0[k] -= ex
+            f1[k] -= ey
+            f2[k] -= ez
+            row_min = min(row_min, r2)
+        f0[i] += ax
+        f1[i] += ay
+        f2[i] += az
         r2_min = min(r2_min, row_min)
-        s = k_e * charge[i]
-        out[i, 0] = s * ax
-        out[i, 1] = s * ay
-        out[i, 2] = s * az
-    return out, r2_min
+    return k_e * np.stack((f0, f1, f2), axis=1), r2_min
 
 
 @njit(cache=True)

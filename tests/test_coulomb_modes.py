@@ -19,7 +19,7 @@ from gossamer import RunFailure, StepContext, case_from_dict
 from gossamer.simulation import Simulation
 from gossamer.testing import check_term, perturbed_states, scene_for, step_context, term_force
 from gossamer_plugins.coulomb import Coulomb, along_threads, coulomb_nodes, near_pairs, neighbour_threads
-from gossamer_plugins.coulomb_kernels import far_action, far_forces, is_near, row_forces
+from gossamer_plugins.coulomb_kernels import all_pairs_forces, far_action, far_forces, is_near
 
 SPLIT = {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 0}
 
@@ -127,8 +127,8 @@ def test_newton_krylov_and_inexact_newton_reach_the_exact_newton_states():
             assert exact["newton_iterations"] <= other["newton_iterations"] <= 2 * exact["newton_iterations"]
 
 
-def test_row_action_less_the_near_pairs_is_the_far_pair_action():
-    """The production action (all rows, near pairs taken out) against the far-pair loop it replaces."""
+def test_all_pairs_action_less_the_near_pairs_is_the_far_pair_action():
+    """The production action (every pair, near pairs taken out) against the far-pair loop it replaces."""
     scene = scene_for(case(count=5, nodes=12, length=0.5))
     term = Coulomb(scene, SPLIT)
     q = perturbed_states(scene, "bent", seed=7)
@@ -140,8 +140,8 @@ def test_row_action_less_the_near_pairs_is_the_far_pair_action():
     np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
 
 
-def test_row_forces_less_the_near_pairs_are_the_far_pair_forces():
-    """The production far forces (all rows, near pairs taken out) against the far-pair loop."""
+def test_all_pairs_forces_less_the_near_pairs_are_the_far_pair_forces():
+    """The production far forces (every pair, near pairs taken out) against the far-pair loop."""
     scene = scene_for(case(count=5, nodes=12, length=0.5))
     term = Coulomb(scene, SPLIT)
     q = perturbed_states(scene, "bent", seed=11)
@@ -151,7 +151,7 @@ def test_row_forces_less_the_near_pairs_are_the_far_pair_forces():
                                       term.near_across, term.adjacent, term.k_e)
     assert jacobian is None
     np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
-    _, r2_min = row_forces(*np.ascontiguousarray(x.T), term.charge, term.k_e)
+    _, r2_min = all_pairs_forces(*np.ascontiguousarray(x.T), term.charge, term.k_e)
     all_pairs = np.linalg.norm(x[:, None] - x[None], axis=2)[np.triu_indices(len(x), 1)]
     assert np.sqrt(r2_min) == pytest.approx(all_pairs.min(), rel=1e-12)
     assert d_far >= np.sqrt(r2_min)

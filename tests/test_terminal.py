@@ -216,3 +216,30 @@ def test_terminal_keys_leave_the_id_of_a_marched_case_alone():
     assert terminal.case_id != march.case_id
     assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {"tolerance": 1e-6}}).case_id \
         != terminal.case_id
+
+
+def test_stability_check_sees_the_far_pairs_applied_matrix_free():
+    """The slow modes about one terminal state, with Coulomb's Jacobian assembled (exact) and with
+    its far pairs applied matrix-free, are the same eigenvalues (to the 1e-8 of GMRES and Arnoldi);
+    with the far pairs left out (near) they move, so the comparison can fail."""
+    from gossamer.terminal import TerminalSolver
+
+    def simulation(jacobian):
+        raw = raw_case({"model": "uniform", "E0": 7.41e3}, 2.5e-9, "uniform", count=3, nodes=12,
+                       plugins={"coulomb": {"jacobian": jacobian}})
+        return Simulation(case_from_dict(raw), None, echo=False)
+
+    exact = simulation("exact")
+    result = TerminalSolver(exact).solve()
+    assert result.converged, result.message
+    V = exact.integrator.v[:3].copy()
+    modes = {}
+    for jacobian in ("exact", "matrix_free", "near"):
+        sim = exact if jacobian == "exact" else simulation(jacobian)
+        sim.integrator.q[:] = exact.integrator.q
+        lam, *_ = TerminalSolver(sim).slow_modes(V)
+        modes[jacobian] = np.sort_complex(lam)
+    assert simulation("matrix_free").assembler.matrix_free
+    scale = np.abs(modes["exact"]).max()
+    np.testing.assert_allclose(modes["matrix_free"], modes["exact"], rtol=0, atol=1e-7 * scale)
+    assert np.abs(modes["near"] - modes["exact"]).max() > 1e-4 * scale

@@ -8,6 +8,9 @@ script resumes); --plot redraws the figure from the CSV alone.
 
     .venv/bin/python docs/scripts/terminal_nt_curve.py                 # compute what is missing, draw
     .venv/bin/python docs/scripts/terminal_nt_curve.py --plot          # draw only
+
+The curve uses N_t = nodes_for(n_t); rows at other N_t (``--nodes``) sit in the CSV beside it
+and are left out of the figure.
 """
 
 from __future__ import annotations
@@ -40,8 +43,7 @@ def nodes_for(distribution: str, n_t: int) -> int:
     return 50 if n_t <= 16 else 25
 
 
-def solve(distribution: str, lift: float, n_t: int) -> dict:
-    nodes = nodes_for(distribution, n_t)
+def solve(distribution: str, lift: float, n_t: int, nodes: int) -> dict:
     Q = lift * W_S / E0
     case = load_case(ROOT / "cases" / "paper" / f"multi_thread_{distribution}.toml",
                      [f"threads.count={n_t}", f"threads.nodes={nodes}", f"charge.total={Q!r}",
@@ -66,7 +68,7 @@ def read_rows() -> list[dict]:
 
 def write_rows(rows) -> None:
     CSV.parent.mkdir(parents=True, exist_ok=True)
-    rows = sorted(rows, key=lambda r: (r["distribution"], float(r["F_l_bar"]), int(r["n_t"])))
+    rows = sorted(rows, key=lambda r: (r["distribution"], float(r["F_l_bar"]), int(r["n_t"]), int(r["N_t"])))
     with open(CSV, "w", newline="") as handle:
         writer = csv.DictWriter(handle, fieldnames=COLUMNS)
         writer.writeheader()
@@ -86,7 +88,7 @@ def plot(rows) -> None:
         for lift in LIFTS:
             pts = sorted((int(r["n_t"]), float(r["v_bar"]), float(r["tip_spread"]), r["stable"] == "True")
                          for r in rows if r["distribution"] == distribution and float(r["F_l_bar"]) == lift
-                         and r["status"] == "finished")
+                         and r["status"] == "finished" and int(r["N_t"]) == nodes_for(distribution, int(r["n_t"])))
             if not pts:
                 continue
             n, v, s, stable = zip(*pts)
@@ -119,16 +121,19 @@ def main(argv=None) -> int:
     p.add_argument("--distribution", nargs="*", default=["tip", "uniform"])
     p.add_argument("--max-n", type=int, default=100, help="largest n_t to compute")
     p.add_argument("--lifts", type=float, nargs="*", default=LIFTS)
+    p.add_argument("--counts", type=int, nargs="*", default=COUNTS, help="the n_t to compute")
+    p.add_argument("--nodes", type=int, help="N_t for every case (default: 100, fewer for many uniform threads)")
     args = p.parse_args(argv)
     rows = read_rows()
     if not args.plot:
-        done = {(r["distribution"], float(r["F_l_bar"]), int(r["n_t"])) for r in rows}
+        done = {(r["distribution"], float(r["F_l_bar"]), int(r["n_t"]), int(r["N_t"])) for r in rows}
         for distribution in args.distribution:
             for lift in args.lifts:
-                for n_t in COUNTS:
-                    if n_t > args.max_n or (distribution, lift, n_t) in done:
+                for n_t in args.counts:
+                    nodes = args.nodes or nodes_for(distribution, n_t)
+                    if n_t > args.max_n or (distribution, lift, n_t, nodes) in done:
                         continue
-                    row = solve(distribution, lift, n_t)
+                    row = solve(distribution, lift, n_t, nodes)
                     rows.append(row)
                     write_rows(rows)
                     print(f"{distribution:7s} F_l_bar={lift:<5g} n_t={n_t:3d} N_t={row['N_t']:3d} "
