@@ -10,7 +10,7 @@ script resumes); --plot redraws the figure from the CSV alone.
     .venv/bin/python docs/scripts/terminal_nt_curve.py --plot          # draw only
 
 The curve uses N_t = nodes_for(n_t); rows at other N_t (``--nodes``) sit in the CSV beside it
-and are left out of the figure.
+and are drawn as crosses.
 """
 
 from __future__ import annotations
@@ -99,6 +99,13 @@ def plot(rows) -> None:
             for a, y in ((ax, v), (bx, s)):
                 a.plot([n[i] for i in open_], [y[i] for i in open_], styles[distribution][0], ms=7,
                        mfc="white", color=colours[lift])
+    extra = [r for r in rows if r["status"] == "finished"
+             and int(r["N_t"]) != nodes_for(r["distribution"], int(r["n_t"]))]
+    for r in extra:  # the same case at another N_t: the discretisation's share of a step in the curve
+        colour = colours.get(float(r["F_l_bar"]), "k")
+        label = f"{r['distribution']}, N_t = {r['N_t']}"
+        ax.plot(int(r["n_t"]), float(r["v_bar"]), "x", color=colour, ms=7, label=label)
+        bx.plot(int(r["n_t"]), float(r["tip_spread"]), "x", color=colour, ms=7, label=label)
     for a in (ax, bx):
         a.set_xscale("log")
         a.set_xlabel("number of threads n_t")
