@@ -5,7 +5,7 @@
 Prints the set-up time (scene, terms, pattern, LU ordering), each force term's
 evaluation with its Jacobian, the whole residual and Jacobian, one LU
 factorisation of the sparse part, one matrix-free Jacobian action (uniform
-charge above 100 charged nodes) and the peak memory. One core; no time step
+charge above 100 charged nodes or 25 on a thread) and the peak memory. One core; no time step
 is taken, so even S100u answers in about two minutes.
 """
 

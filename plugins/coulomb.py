@@ -15,7 +15,12 @@ from gossamer.case import at_least, non_negative, positive
 
 from .coulomb_kernels import all_pairs_action, all_pairs_forces, far_forces, pair_action, pair_forces
 
-EXACT_UP_TO = 100  # charged nodes: 'auto' keeps every pair in the Jacobian up to this many
+# 'auto' keeps every pair in the Jacobian up to this many charged nodes, and this many on one thread:
+# the pairs along a thread fill its band in the LU. Measured (one thread, uniform charge, 1 s):
+# exact 0.041/0.056/0.128 s, matrix_free 0.079/0.065/0.083 s at 10/25/50 nodes; tip charge
+# (one charged node per thread) keeps exact: 32 threads 10 s against 200 s matrix_free.
+EXACT_UP_TO = 100
+EXACT_PER_THREAD = 25
 
 
 def coulomb_nodes(scene):
@@ -92,7 +97,8 @@ class Coulomb(ForceTerm):
       with the exact Jacobian, the sparse part as preconditioner;
     - ``near``: as matrix_free but the far pairs leave the Jacobian
       altogether (inexact Newton, exact residual);
-    - ``auto``: exact up to 100 charged nodes, matrix_free above.
+    - ``auto``: exact up to 100 charged nodes with at most 25 on one thread,
+      matrix_free otherwise.
     """
 
     name = "coulomb"
@@ -106,7 +112,8 @@ class Coulomb(ForceTerm):
                             "where the threads would touch)", non_negative),
         "jacobian": Key("str", "auto", "-", "exact: every pair in the sparse Jacobian; matrix_free: near "
                         "pairs in it, far pairs applied matrix-free (Newton-Krylov); near: far pairs left "
-                        "out of the Jacobian (inexact Newton); auto: exact up to 100 charged nodes, else "
+                        "out of the Jacobian (inexact Newton); auto: exact up to 100 charged nodes with at most 25 on "
+                        "one thread, else "
                         "matrix_free", None, ("auto", "exact", "matrix_free", "near")),
         "near_nodes": Key("int", 1, "-", "near block: pairs on one thread whose positions along it differ "
                           "by at most this many nodes", at_least(0)),
@@ -130,7 +137,9 @@ class Coulomb(ForceTerm):
         self.adjacent = neighbour_threads(scene, self.config["near_threads"])
         mode = self.config["jacobian"]
         if mode == "auto":
-            mode = "exact" if nodes.size <= EXACT_UP_TO else "matrix_free"
+            on_threads = self.thread[self.thread >= 0]
+            per_thread = np.bincount(on_threads).max() if on_threads.size else 0
+            mode = "exact" if nodes.size <= EXACT_UP_TO and per_thread <= EXACT_PER_THREAD else "matrix_free"
         self.mode = mode
         self.has_action = mode == "matrix_free"
         if mode == "exact":

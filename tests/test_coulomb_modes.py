@@ -77,11 +77,17 @@ def test_neighbour_threads_of_the_polygon_layout_are_its_ring_neighbours():
     assert neighbour_threads(scene, 2)[0].all()
 
 
-def test_auto_switches_to_matrix_free_above_100_charged_nodes():
-    small = Coulomb(scene_for(case(count=2, nodes=50, length=0.5)))
-    large = Coulomb(scene_for(case(count=3, nodes=50, length=0.5)))
-    assert (small.mode, small.has_action) == ("exact", False)
-    assert (large.mode, large.has_action) == ("matrix_free", True)
+def test_auto_switches_to_matrix_free_above_100_charged_nodes_or_25_on_a_thread():
+    cases = {(4, 25, "uniform"): "exact",          # 100 charged nodes, 25 on each thread
+             (5, 25, "uniform"): "matrix_free",    # 125 charged nodes
+             (1, 26, "uniform"): "matrix_free",    # 26 on one thread
+             (100, 10, "tip"): "exact",            # 100 tips, one per thread
+             (101, 10, "tip"): "matrix_free"}
+    for (count, nodes, distribution), mode in cases.items():
+        raw = case(count=count, nodes=nodes, length=0.5, distribution=distribution)
+        raw["threads"]["spacing"] = 1e-5
+        term = Coulomb(scene_for(raw))
+        assert (term.mode, term.has_action) == (mode, mode == "matrix_free"), (count, nodes, distribution)
 
 
 def test_far_pairs_closer_than_min_distance_are_refused():
