@@ -5,7 +5,8 @@
 
 Scenes (l_t = 0.5 m, N_t = 100, Morley field, Q_t = 2.5 nC per thread for the multi-thread ones):
 S1 one thread (the chamber case), S2t/S2u, S8t/S8u two and eight threads with tip / uniform
-charge, S32u and S100u 32 and 100 threads with uniform charge. Each scene runs in its own
+charge, S32u and S100u 32 and 100 threads with uniform charge, S100ul 100 uniform threads at
+the paper's lift F_l_bar = 2.5 (3.31 nC in all). Each scene runs in its own
 process (so peak memory is its own) with BLAS and OpenMP held to one thread. ``numpy_ms`` is
 one straightforward vectorised numpy all-pairs Coulomb force evaluation over the scene's
 charged nodes, the yardstick of the performance targets (whole run < numpy_ms x Newton
@@ -38,6 +39,9 @@ SCENES = {
     "S8u": ("multi_thread_uniform.toml", {"threads.count": 8, "charge.total": 20.0e-9}),
     "S32u": ("multi_thread_uniform.toml", {"threads.count": 32, "charge.total": 80.0e-9}),
     "S100u": ("multi_thread_uniform.toml", {"threads.count": 100, "charge.total": 250.0e-9}),
+    # 100 uniform threads at the paper's lift F_l_bar = Q_t E0 / W_s = 2.5 (3.31 nC in all, 1 mg spider):
+    # 1/5700 of S100u's Coulomb forces, so no explosive start.
+    "S100ul": ("multi_thread_uniform.toml", {"threads.count": 100, "charge.total": 3.31e-9}),
 }
 
 # Scaling series: n_t threads of N_t = 100 nodes (100 to 10,000 nodes), 2.5 nC per thread.
@@ -95,6 +99,7 @@ def wall_budget(seconds: float):
 
 
 BUDGET = "benchmark wall budget"
+NUMPY_UP_TO = 10_001  # charged nodes for which the numpy yardstick is measured (S100u and its spider)
 
 
 def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = None) -> dict:
@@ -114,9 +119,10 @@ def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = 
     sim = Simulation(scene_case(name, t_end, extra), None, manager=manager, echo=False)
     nodes = sim.scene.charged_nodes
     x0 = sim.scene.positions(sim.scene.q0)[nodes]
-    numpy_ms = numpy_all_pairs(x0, sim.scene.charge[nodes])[0] if nodes.size <= 3200 else None
     summary = sim.run()
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    # After the run and its peak memory: the n x n arrays take 7 GB at 10,000 charged nodes.
+    numpy_ms = numpy_all_pairs(x0, sim.scene.charge[nodes])[0] if nodes.size <= NUMPY_UP_TO else None
     wall = summary["wall_time"]
     status = "budget" if BUDGET in summary["message"] else summary["status"]
     return {"scene": name, "status": status, "t_end": summary["t_end"],

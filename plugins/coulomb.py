@@ -17,8 +17,8 @@ from .coulomb_kernels import all_pairs_action, all_pairs_forces, far_forces, pai
 
 # 'auto' keeps every pair in the Jacobian up to this many charged nodes, and this many on one thread:
 # the pairs along a thread fill its band in the LU. Measured (one thread, uniform charge, 1 s):
-# exact 0.041/0.056/0.128 s, matrix_free 0.079/0.065/0.083 s at 10/25/50 nodes; tip charge
-# (one charged node per thread) keeps exact: 32 threads 10 s against 200 s matrix_free.
+# exact 0.041/0.056/0.128/0.52 s, matrix_free 0.079/0.065/0.083/0.11 s at 10/25/50/100 nodes; tip
+# charge (one charged node per thread) keeps exact: 32 threads 10 s against 200 s matrix_free.
 EXACT_UP_TO = 100
 EXACT_PER_THREAD = 25
 
