@@ -23,7 +23,9 @@ def test_runner_writes_one_row_per_scene(tmp_path):
     assert float(row["t_end"]) == 0.002
     newton, wall, steps = int(row["newton_its"]), float(row["wall_s"]), int(row["steps"])
     assert newton >= steps >= 1
-    assert abs(float(row["ms_per_newton"]) - 1e3 * wall / newton) <= 0.011  # both rounded in the table
+    # Both rounded in the table: ms_per_newton to 0.005 ms, and wall_s to 0.5 ms, which moves 1e3 wall/newton
+    # by up to 0.5/newton ms.
+    assert abs(float(row["ms_per_newton"]) - 1e3 * wall / newton) <= 0.005 + 0.5 / newton + 1e-9
     assert float(row["numpy_ms"]) > 0.0 and float(row["peak_mb"]) > 0.0
 
 
