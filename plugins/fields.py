@@ -66,8 +66,11 @@ class MorleyField(FieldModel):
     def value(self, z):
         z = np.asarray(z, dtype=float)
         c = self.config
-        a = c["E1"] * np.exp(-z / c["z1"])
-        b = c["E2"] * np.exp(-z / c["z2"])
+        # A Newton iterate a metre below the ground overflows to inf: the assembler refuses the
+        # non-finite force and the step is retried smaller, so no warning is due.
+        with np.errstate(over="ignore"):
+            a = c["E1"] * np.exp(-z / c["z1"])
+            b = c["E2"] * np.exp(-z / c["z2"])
         return a + b + c["E0"], -a / c["z1"] - b / c["z2"]
 
     def far_field(self):

@@ -291,6 +291,18 @@ def test_fields_derivative_and_far_field(cls, far):
     assert custom == 5.0
 
 
+def test_morley_field_far_below_the_ground_is_infinite_without_a_warning():
+    """An iterate 2 m below the ground overflows exp(-z/z1) to inf (the assembler then refuses the
+    state and the step is retried smaller); no RuntimeWarning is printed on the way."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        E, dEdz = MorleyField({}).value(np.array([-2.0, 0.0]))
+    assert np.isinf(E[0]) and np.isinf(dEdz[0])
+    assert E[1] == pytest.approx(7.41e3 + 2.52e5 + 5.07e4, rel=1e-12)
+
+
 # ---------------------------------------------------------------- left out
 
 def test_left_out_reasons():
