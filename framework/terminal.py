@@ -332,10 +332,12 @@ class TerminalSolver:
         sigma = max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
         if n < 4:
             return np.zeros(0), np.zeros((n, 0)), pos, sigma
-        step = StepContext(integ.t, 1.0, q - v, v)
+
+        def context(dt):
+            return StepContext(integ.t, dt, q - dt * v, v)
 
         def jacobian(dt):
-            _, values = asm.residual_and_jacobian(q, StepContext(integ.t, dt, q - dt * v, v))
+            _, values = asm.residual_and_jacobian(q, context(dt))
             return asm.jacobian_matrix(values)[pos][:, pos]
 
         mass = sp.diags((asm.inertia_mass / asm.row_scale[asm.free])[pos])
@@ -347,7 +349,7 @@ class TerminalSolver:
             def shifted_times(x):
                 du = np.zeros(asm.n_free)
                 du[pos] = x
-                return shifted @ x + asm.jacobian_action(q, step, du)[pos]
+                return shifted @ x + asm.jacobian_action(q, context(1.0), du)[pos]
 
             full = LinearOperator((n, n), matvec=shifted_times, dtype=float)
             preconditioner = LinearOperator((n, n), matvec=lu.solve, dtype=float)

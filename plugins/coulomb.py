@@ -112,9 +112,8 @@ class Coulomb(ForceTerm):
                             "where the threads would touch)", non_negative),
         "jacobian": Key("str", "auto", "-", "exact: every pair in the sparse Jacobian; matrix_free: near "
                         "pairs in it, far pairs applied matrix-free (Newton-Krylov); near: far pairs left "
-                        "out of the Jacobian (inexact Newton); auto: exact up to 100 charged nodes with at most 25 on "
-                        "one thread, else "
-                        "matrix_free", None, ("auto", "exact", "matrix_free", "near")),
+                        "out of the Jacobian (inexact Newton); auto: exact up to 100 charged nodes with at "
+                        "most 25 on one thread, else matrix_free", None, ("auto", "exact", "matrix_free", "near")),
         "near_nodes": Key("int", 1, "-", "near block: pairs on one thread whose positions along it differ "
                           "by at most this many nodes", at_least(0)),
         "near_across": Key("int", 0, "-", "near block: pairs on two neighbouring threads whose positions "

@@ -233,13 +233,12 @@ def test_stability_check_sees_the_far_pairs_applied_matrix_free():
     result = TerminalSolver(exact).solve()
     assert result.converged, result.message
     V = exact.integrator.v[:3].copy()
-    modes = {}
-    for jacobian in ("exact", "matrix_free", "near"):
-        sim = exact if jacobian == "exact" else simulation(jacobian)
+    modes, sims = {}, {"exact": exact, "matrix_free": simulation("matrix_free"), "near": simulation("near")}
+    for jacobian, sim in sims.items():
         sim.integrator.q[:] = exact.integrator.q
         lam, *_ = TerminalSolver(sim).slow_modes(V)
         modes[jacobian] = np.sort_complex(lam)
-    assert simulation("matrix_free").assembler.matrix_free
+    assert sims["matrix_free"].assembler.matrix_free
     scale = np.abs(modes["exact"]).max()
     np.testing.assert_allclose(modes["matrix_free"], modes["exact"], rtol=0, atol=1e-7 * scale)
     assert np.abs(modes["near"] - modes["exact"]).max() > 1e-4 * scale
