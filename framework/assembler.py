@@ -58,6 +58,7 @@ class Assembler:
                                   scene.reference_force * scene.reference_length / scene.nodes_per_thread)
 
         rows, cols = [self.free], [self.free]
+        dropped = [np.zeros(self.free.size, dtype=bool)]
         self.blocks: list[Block] = []
         offset = self.free.size
         for term in self.terms:
@@ -74,12 +75,18 @@ class Assembler:
                     w = block.width
                     rows.append(np.repeat(stencils, w, axis=1).ravel())
                     cols.append(np.tile(stencils, (1, w)).ravel())
+                    drop = term.lean_dropped(index)
+                    drop = np.zeros(len(stencils), dtype=bool) if drop is None else np.asarray(drop, dtype=bool)
+                    dropped.append(np.repeat(drop, w * w))
                     offset += block.size
         rows_global = np.concatenate(rows)
         self.coo_rows = self.free_index[rows_global].astype(np.int32)
         self.coo_cols = self.free_index[np.concatenate(cols)].astype(np.int32)
         self.value_scale = 1.0 / self.row_scale[rows_global]
         self.n_values = offset
+        dropped = np.concatenate(dropped)
+        # COO entries of the lean preconditioner (None: it would be the full one).
+        self.lean_keep = ~dropped if dropped.any() else None
         self.term_blocks = {id(t): [b for b in self.blocks if b.term is t] for t in self.terms}
         self.action_terms = [t for t in self.terms if t.has_action]
         self.inertia_mass = scene.mass[self.free]

@@ -116,6 +116,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "reference_force": Key("float", 0.0, "N", "force scale of the residual; 0: weight of the free mass", non_negative),
         "stol": Key("float", 1.0e-12, "-", "update tolerance relative to the thread length", positive),
         "max_iterations": Key("int", 25, "-", "Newton iterations before a step is rejected", at_least(1)),
+        "preconditioner": Key("str", "lean", "-", "Newton-Krylov only: lean leaves the near pairs between "
+                              "threads out of the LU (the operator keeps them) and finishes a solve whose GMRES "
+                              "fails with the full one; full keeps them always", None, ("lean", "full")),
         "line_search": Key("str", "basic", "-", "PETSc line search type (basic: full Newton steps, as the paper)", None, ("bt", "basic", "l2", "cp")),
         "predictor": Key("str", "velocity", "-", "initial Newton guess: old state plus dt*velocity, or the old state",
                          None, ("velocity", "previous")),

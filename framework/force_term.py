@@ -84,6 +84,14 @@ class ForceTerm:
         """Whether stencil block ``index`` contributes to the Jacobian (default: has_jacobian)."""
         return self.has_jacobian
 
+    def lean_dropped(self, index: int) -> np.ndarray | None:
+        """Which stencils of block ``index`` (bool, one per stencil) the lean preconditioner leaves out.
+
+        Only for Newton-Krylov solves: the operator keeps them, so only the
+        GMRES iteration count can change, not the solution (default None: keep all).
+        """
+        return None
+
     def begin_step(self, q_old: np.ndarray, step: StepContext) -> None:
         """Called once before the Newton solve of a step (e.g. store old frames)."""
 

@@ -330,6 +330,7 @@ class Progress:
     def __init__(self, scene, integ):
         self.integ = integ
         self.stats = dict(steps=0, rejected_steps=0, newton_iterations=0, linear_iterations=0,
+                          preconditioner_fallbacks=0,
                           dt_min_used=np.inf, dt_max_used=0.0, largest_rejected_dt=0.0, last_residual=np.nan)
         self.track = [(0.0, float(integ.q[2]), 0.0)]  # (t, z, v_z) of the spider per accepted step
         self.shape = ShapeTracker(scene)
@@ -343,7 +344,8 @@ class Progress:
         s["steps"] += 1
         s["rejected_steps"] += len(rejected)
         s["newton_iterations"] += record.iterations + sum(r.iterations for r in rejected)
-        s["linear_iterations"] += record.linear_iterations
+        s["linear_iterations"] += record.linear_iterations + sum(r.linear_iterations for r in rejected)
+        s["preconditioner_fallbacks"] += record.fallback + sum(r.fallback for r in rejected)
         s["dt_min_used"] = min(s["dt_min_used"], record.dt)
         s["dt_max_used"] = max(s["dt_max_used"], record.dt)
         s["last_residual"] = record.residual

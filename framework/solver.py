@@ -97,6 +97,7 @@ class SolveResult:
     reason: str
     residual: float  # max-norm of the scaled residual at the end
     error: Exception | None = None
+    fallback: bool = False  # the lean preconditioner's GMRES failed; the full one finished the solve
 
 
 class NewtonSolver:
@@ -118,31 +119,54 @@ class NewtonSolver:
         comm = PETSc.COMM_SELF
         self.x = PETSc.Vec().createSeq(n, comm=comm)
         self.f = PETSc.Vec().createSeq(n, comm=comm)
-        self.J = PETSc.Mat().create(comm=comm)
-        self.J.setSizes([n, n])
-        self.J.setType(PETSc.Mat.Type.AIJ)
-        # PETSc may reorder the index arrays it is given: hand it copies.
-        self.J.setPreallocationCOO(assembler.coo_rows.copy(), assembler.coo_cols.copy())
-
-        self.snes = PETSc.SNES().create(comm=comm)
-        self.snes.setOptionsPrefix(PREFIX)
-        self.snes.setFunction(self._function, self.f)
+        self.J = self.coo_matrix(assembler.coo_rows, assembler.coo_cols)
         self.operator = None
+        self.A = self.J
         if assembler.matrix_free:
             # Newton-Krylov: the operator is the COO part plus the terms' matrix-free action,
-            # the preconditioner the COO part alone.
+            # the preconditioner the COO part alone (or its lean share).
             self.operator = JacobianOperator(self)
             self.A = PETSc.Mat().createPython([n, n], context=self.operator, comm=comm)
             self.A.setUp()
-            self.snes.setJacobian(self._jacobian, self.A, self.J)
-        else:
-            self.A = self.J
-            self.snes.setJacobian(self._jacobian, self.J, self.J)
-        self.snes.setConvergenceTest(self._converged)
+        keep = assembler.lean_keep if assembler.matrix_free else None
+        self.lean_keep = keep if solver_config.get("preconditioner", "lean") == "lean" else None
+        self.P_lean = None
+        if self.lean_keep is not None:
+            self.P_lean = self.coo_matrix(assembler.coo_rows[keep], assembler.coo_cols[keep])
+        self.given = flatten_options(solver_config.get("petsc", {}))
+        self.line_search = solver_config["line_search"]
+        self.lean_active = self.P_lean is not None
+        P = self.P_lean if self.lean_active else self.J
+        self.snes, self.options = self.build_snes(P)
+        self.snes_full = self.options_full = None  # built on the lean preconditioner's first failure
+        if not self.lean_active:
+            self.snes_full, self.options_full = self.snes, self.options
+        # With full Newton steps every residual is followed by a Jacobian at the same point
+        # (unless converged): evaluate both at once. Line searches with trial points do not.
+        self.fused = self.snes.getLineSearch().getType() == "basic"
+        self._cached = None
 
+    def coo_matrix(self, rows: np.ndarray, cols: np.ndarray):
+        """An AIJ matrix with the fixed COO pattern (rows, cols) of the free DOFs."""
+        PETSc, n = self.PETSc, self.assembler.n_free
+        M = PETSc.Mat().create(comm=PETSc.COMM_SELF)
+        M.setSizes([n, n])
+        M.setType(PETSc.Mat.Type.AIJ)
+        # PETSc may reorder the index arrays it is given: hand it copies.
+        M.setPreallocationCOO(rows.astype(PETSc.IntType), cols.astype(PETSc.IntType))
+        return M
+
+    def build_snes(self, P):
+        """A SNES on this solver's function with preconditioner matrix P; (snes, its options)."""
+        PETSc, assembler = self.PETSc, self.assembler
+        snes = PETSc.SNES().create(comm=PETSc.COMM_SELF)
+        snes.setOptionsPrefix(PREFIX)
+        snes.setFunction(self._function, self.f)
+        snes.setJacobian(self._jacobian, self.A, P)
+        snes.setConvergenceTest(self._converged)
         defaults = {
             "snes_type": "newtonls",
-            "snes_linesearch_type": solver_config["line_search"],
+            "snes_linesearch_type": self.line_search,
             "snes_max_it": str(self.max_iterations),
             "snes_max_funcs": str(100 * self.max_iterations),
             "ksp_type": "preonly",
@@ -153,26 +177,23 @@ class NewtonSolver:
         if assembler.matrix_free:
             defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-4", "ksp_max_it": "100",
                              "ksp_gmres_restart": "100"})
-        given = flatten_options(solver_config.get("petsc", {}))
-        if "pc_factor_mat_ordering_type" not in given and not PETSc.Options().hasName(
+        if "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
                 PREFIX + "pc_factor_mat_ordering_type"):
-            defaults["pc_factor_mat_ordering_type"] = self.cheapest_ordering()
-        defaults.update(given)
-        self.options = defaults
+            keep = self.lean_keep if P is self.P_lean else slice(None)
+            defaults["pc_factor_mat_ordering_type"] = self.cheapest_ordering(
+                assembler.coo_rows[keep], assembler.coo_cols[keep])
+        defaults.update(self.given)
         try:
-            with ScopedOptions(PETSc, self.options):
-                self.snes.setFromOptions()
+            with ScopedOptions(PETSc, defaults):
+                snes.setFromOptions()
         except PETSc.Error as error:
             raise CaseError(assembler.scene.case_source, "solver.petsc",
                             f"PETSc refused the solver options (PETSc error {error.ierr})",
                             "check the option names and values (gossamer run CASE -gossamer_help lists them)") from None
-        # With full Newton steps every residual is followed by a Jacobian at the same point
-        # (unless converged): evaluate both at once. Line searches with trial points do not.
-        self.fused = self.snes.getLineSearch().getType() == "basic"
-        self._cached = None
+        return snes, defaults
 
-    def cheapest_ordering(self, candidates=ORDERINGS) -> str:
-        """The LU ordering with the fewest factorisation flops on this Jacobian pattern.
+    def cheapest_ordering(self, rows: np.ndarray, cols: np.ndarray, candidates=ORDERINGS) -> str:
+        """The LU ordering with the fewest factorisation flops on the COO pattern (rows, cols).
 
         Nested dissection suits the tree-like rod pattern; reverse Cuthill-McKee
         the banded one where Coulomb's near pairs couple the threads layer by
@@ -181,8 +202,8 @@ class NewtonSolver:
         counted: deterministic, so a resumed run picks the same.
         """
         PETSc, a = self.PETSc, self.assembler
-        keep = (a.coo_rows >= 0) & (a.coo_cols >= 0)
-        pattern = sp.coo_matrix((np.ones(keep.sum()), (a.coo_rows[keep], a.coo_cols[keep])),
+        keep = (rows >= 0) & (cols >= 0)
+        pattern = sp.coo_matrix((np.ones(keep.sum()), (rows[keep], cols[keep])),
                                 shape=(a.n_free, a.n_free)).tocsr()
         J = PETSc.Mat().createAIJ([a.n_free, a.n_free], csr=(pattern.indptr.astype(PETSc.IntType),
                                   pattern.indices.astype(PETSc.IntType), pattern.data), comm=PETSc.COMM_SELF)
@@ -219,8 +240,12 @@ class NewtonSolver:
         except Exception as error:
             self._error = self._error or error
             values = np.full(self.assembler.n_values, np.nan)
-        P.setValuesCOO(values, addv=self.PETSc.InsertMode.INSERT_VALUES)
-        P.assemble()
+        insert = self.PETSc.InsertMode.INSERT_VALUES
+        self.J.setValuesCOO(values, addv=insert)
+        self.J.assemble()
+        if self.lean_active:
+            self.P_lean.setValuesCOO(values[self.lean_keep], addv=insert)
+            self.P_lean.assemble()
         if self.operator is not None:
             self.operator.linearise_at(x.getArray(readonly=True))
             J.assemble()
@@ -251,22 +276,40 @@ class NewtonSolver:
         self.stol_now = self.stol * max(1.0, np.abs(positions).max() / self.assembler.scene.reference_length)
         free = self.assembler.free
         self.x.setArray(guess[free] - step.q_old[free])
-        with ScopedOptions(self.PETSc, self.options):
-            self.snes.solve(None, self.x)
-        reason = self.snes.getConvergedReason()
+        self.lean_active = self.P_lean is not None
+        iterations, linear_iterations, fallback = 0, 0, False
+        snes, options = (self.snes, self.options) if self.lean_active else (self.snes_full, self.options_full)
+        while True:
+            with ScopedOptions(self.PETSc, options):
+                snes.solve(None, self.x)
+            reason = snes.getConvergedReason()
+            iterations += snes.getIterationNumber()
+            linear_iterations += snes.getLinearSolveIterations()
+            if not (self.lean_active and reason == self.PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE):
+                break
+            # GMRES failed on the lean preconditioner: go on from the last iterate with the full one.
+            self.lean_active, fallback = False, True
+            if self.snes_full is None:
+                self.snes_full, self.options_full = self.build_snes(self.J)
+            snes, options = self.snes_full, self.options_full
+            if not np.all(np.isfinite(self.x.getArray(readonly=True))):
+                self.x.setArray(guess[free] - step.q_old[free])
+            self._cached = None
         result = SolveResult(
             converged=reason > 0 and self._error is None,
-            iterations=self.snes.getIterationNumber(),
-            linear_iterations=self.snes.getLinearSolveIterations(),
+            iterations=iterations,
+            linear_iterations=linear_iterations,
             reason=reason_name(self.PETSc, reason),
             residual=float(self.last_residual),
             error=self._error,
+            fallback=fallback,
         )
         q = self.assembler.full_state(self.x.getArray(readonly=True), step.q_old)
         return q, result
 
     def destroy(self):
-        for obj in (self.snes, self.J, self.x, self.f) + ((self.A,) if self.operator else ()):
+        extra = [m for m in (self.snes_full, self.P_lean) if m is not None and m is not self.snes]
+        for obj in [self.snes, self.J, self.x, self.f, *extra] + ([self.A] if self.operator else []):
             obj.destroy()
 
 

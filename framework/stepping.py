@@ -65,6 +65,7 @@ class StepRecord:
     linear_iterations: int
     reason: str
     residual: float
+    fallback: bool = False  # the solve finished on the full preconditioner
 
 
 class Integrator:
@@ -93,7 +94,7 @@ class Integrator:
         guess[self.scene.fixed] = self.q[self.scene.fixed]
         q_new, result = self.solver.solve(guess, step)
         record = StepRecord(self.t + dt, dt, result.converged, result.iterations,
-                            result.linear_iterations, result.reason, result.residual)
+                            result.linear_iterations, result.reason, result.residual, result.fallback)
         self.last_error = result.error
         return q_new, record, step
 

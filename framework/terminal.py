@@ -127,6 +127,7 @@ class TerminalResult:
     rejected_steps: int = 0
     newton_iterations: int = 0        # accepted and rejected steps
     linear_iterations: int = 0
+    preconditioner_fallbacks: int = 0  # solves finished on the full preconditioner
     pseudo_time: float = 0.0          # s, sum of the accepted dt
     dt_min_used: float = math.inf     # s
     dt_max_used: float = 0.0          # s
@@ -215,6 +216,7 @@ class TerminalSolver:
             q_new, record, step = integ.attempt(dt)
             res.newton_iterations += record.iterations
             res.linear_iterations += record.linear_iterations
+            res.preconditioner_fallbacks += record.fallback
             if not record.accepted:
                 if isinstance(integ.last_error, PluginError):
                     raise integ.last_error  # a broken contract does not heal with a smaller dt
@@ -433,6 +435,7 @@ def run_terminal(sim) -> dict:
             SeriesWriter(out).write(scene, integ.q, integ.v, integ.t, sim.frame_data(dt_ref))
     stats = {"steps": result.steps, "rejected_steps": result.rejected_steps,
              "newton_iterations": result.newton_iterations, "linear_iterations": result.linear_iterations,
+             "preconditioner_fallbacks": result.preconditioner_fallbacks,
              "dt_min_used": None if math.isinf(result.dt_min_used) else result.dt_min_used,
              "dt_max_used": result.dt_max_used, "largest_rejected_dt": result.largest_rejected_dt,
              "last_residual": result.last_residual}

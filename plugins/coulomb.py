@@ -189,6 +189,18 @@ class Coulomb(ForceTerm):
         """The far pairs (block 1) carry forces only; matrix_free applies their Jacobian."""
         return index == 0
 
+    def lean_dropped(self, index: int):
+        """matrix_free: the near pairs between two threads leave the lean preconditioner.
+
+        Without them the LU factors of the threads stay apart (no fill across
+        the layers): 3 ms against 9 ms per factorisation for S8u, 15 against
+        290 ms for S32u, while GMRES needs a few more iterations.
+        """
+        if index != 0 or not self.has_action:
+            return None
+        a, b = self.thread[self.pair_a], self.thread[self.pair_b]
+        return (a >= 0) & (b >= 0) & (a != b)
+
     def refuse(self, x, d, i, k, step):
         raise RunFailure(
             f"coulomb: charged nodes {i} at {x[i].tolist()} m and {k} at {x[k].tolist()} m are "

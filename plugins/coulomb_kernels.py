@@ -1,9 +1,10 @@
 """Compiled all-pairs Coulomb kernels: forces and the Jacobian action without pair arrays.
 
-Every pair i < k of the n charged nodes is visited once: O(n^2) time, O(n)
-memory (S100u has 5e7 pairs; as arrays they would take gigabytes). Pairs that
-``is_near`` selects are skipped: the Coulomb term handles them with explicit
-pair stencils and exact local Jacobians, so the preconditioner sees them.
+O(n^2) time and O(n) memory over the n charged nodes (S100u has 5e7 pairs;
+as arrays they would take gigabytes). The all-pairs kernels include the
+near pairs; the Coulomb term takes those out again with the pair kernels,
+which it also uses for the near block's explicit stencils and exact local
+Jacobians, so the preconditioner sees them.
 
 With r = x_i - x_k and c = k_e q_i q_k (paper, Eq. Coulomb_Appendix):
     F_i = c r/|r|^3 = -F_k,
@@ -130,45 +131,46 @@ def pair_forces(x, a, b, qq, jacobian):
 
 @njit(**FAST)
 def all_pairs_action(px, py, pz, charge, k_e, dx, dy, dz):
-    """The Jacobian action (dF/dx) d (n, 3) of every pair i < k, near ones included.
+    """The Jacobian action (dF/dx) d (n, 3) of every pair i != k, near ones included.
 
-    One branch-free pass over the upper triangle: the row's sum is a register
-    reduction and the partners' shares go to separate x, y, z accumulators,
-    so each pair is visited once and the loop has no branch to stop the
-    compiler (1.4x faster than a full row-by-row pass over all k). The near
-    pairs are then taken out with :func:`pair_action`. Positions and d come
-    as separate x, y, z arrays (m). Coincident nodes give inf/NaN: the force
-    evaluation at the same state has refused them already.
+    A pass over each whole row with no stores in the inner loop: the row's
+    sum is a pure reduction, so the compiler vectorises it (the pair's own
+    row i = k adds zero through a select, not a branch). It visits each pair
+    twice, yet is 1.8x faster than one scalar pass over the upper triangle,
+    whose scatter to the partners the compiler cannot vectorise (3.1 against
+    5.6 ns per pair at 800 and 3,200 nodes). The near pairs are then taken out
+    with :func:`pair_action`. Positions and d come as separate x, y, z arrays
+    (m). Coincident distinct nodes give inf/NaN: the force evaluation at the
+    same state has refused them already.
     """
     n = px.shape[0]
-    y0, y1, y2 = np.zeros(n), np.zeros(n), np.zeros(n)
+    action = np.empty((n, 3))
     for i in range(n):
         xi, yi, zi, ui, vi, wi, qi = px[i], py[i], pz[i], dx[i], dy[i], dz[i], charge[i]
         ax = ay = az = 0.0
-        for k in range(i + 1, n):
+        for k in range(n):
             rx, ry, rz = xi - px[k], yi - py[k], zi - pz[k]
             ux, uy, uz = ui - dx[k], vi - dy[k], wi - dz[k]
-            inv2 = 1.0 / (rx * rx + ry * ry + rz * rz)
+            r2 = rx * rx + ry * ry + rz * rz
+            inv2 = 1.0 / r2 if k != i else 0.0
             c3 = qi * charge[k] * inv2 * np.sqrt(inv2)
             c5 = 3.0 * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
-            ex, ey, ez = c3 * ux - c5 * rx, c3 * uy - c5 * ry, c3 * uz - c5 * rz
-            ax += ex
-            ay += ey
-            az += ez
-            y0[k] -= ex
-            y1[k] -= ey
-            y2[k] -= ez
-        y0[i] += ax
-        y1[i] += ay
-        y2[i] += az
-    return k_e * np.stack((y0, y1, y2), axis=1)
+            ax += c3 * ux - c5 * rx
+            ay += c3 * uy - c5 * ry
+            az += c3 * uz - c5 * rz
+        action[i, 0] = k_e * ax
+        action[i, 1] = k_e * ay
+        action[i, 2] = k_e * az
+    return action
 
 
 @njit(**FAST)
 def all_pairs_forces(px, py, pz, charge, k_e):
     """Forces (n, 3) of every pair i < k, near ones included, and the smallest squared distance (m^2).
 
-    The same upper-triangle pass as :func:`all_pairs_action`; the near pairs'
+    One scalar pass over the upper triangle, each pair once (the closest-pair
+    search keeps it from vectorising, so halving the pairs pays more than a
+    vectorised row pass: 3.7 against 7.7 ns per pair); the near pairs'
     share is taken out by the caller (their forces come from :func:`pair_forces`).
     Two distinct nodes at one point give r2_min = 0, which the caller refuses.
     """

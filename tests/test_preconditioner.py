@@ -1,0 +1,79 @@
+"""The lean preconditioner of Newton-Krylov solves and its fallback to the full one.
+
+The lean LU leaves out the Coulomb near pairs between two threads; the
+operator keeps them, so only GMRES's iteration count may change, and a solve
+whose GMRES fails on the lean LU goes on with the full one. Tolerance of the
+state comparison: as in tests/test_coulomb_modes.py (ftol = 1e-10 moves nodes
+by < 1e-9 m per step; over ~40 steps the paths agree to ~1e-7 m).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gossamer import case_from_dict
+from gossamer.assembler import Assembler
+from gossamer.simulation import Simulation
+from gossamer.testing import scene_for
+from gossamer_plugins.coulomb import Coulomb
+from gossamer_plugins.elastic_rod import ElasticRod
+
+
+def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_free"):
+    return {"threads": {"count": 3, "nodes": 30, "length": 0.5},
+            "charge": {"total": 7.5e-9, "distribution": distribution}, "air": {}, "field": {"model": "morley"},
+            "time": {"t_end": 0.3}, "solver": {"ftol": 1e-10, "preconditioner": preconditioner},
+            "output": {"vtk": False, "progress": 0.0}, "plugins": {"coulomb": {"jacobian": jacobian}}}
+
+
+def test_lean_preconditioner_leaves_out_exactly_the_near_pairs_between_threads():
+    scene = scene_for({"threads": {"count": 4, "nodes": 6, "length": 0.05, "spacing": 5e-3},
+                       "charge": {"total": 2e-9, "distribution": "uniform", "spider_in_coulomb": True},
+                       "field": {"model": "uniform"}})
+    coulomb = Coulomb(scene, {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 1})
+    dropped = coulomb.lean_dropped(0)
+    threads = scene.node_thread[coulomb.pair]
+    across = (threads[:, 0] >= 0) & (threads[:, 1] >= 0) & (threads[:, 0] != threads[:, 1])
+    assert across.any() and (~across).any()            # both kinds are present
+    np.testing.assert_array_equal(dropped, across)
+    assert coulomb.lean_dropped(1) is None             # the far block has no COO Jacobian
+
+    assembler = Assembler(scene, [ElasticRod(scene), coulomb])
+    assert assembler.lean_keep.sum() == assembler.n_values - 36 * across.sum()   # 6 x 6 per pair stencil
+    assert assembler.lean_keep[: assembler.n_free].all()                        # inertia stays
+    exact = Assembler(scene, [ElasticRod(scene), Coulomb(scene, {"jacobian": "exact"})])
+    assert exact.lean_keep is None                     # nothing to leave out without the action
+
+
+def run(preconditioner, squeeze_lean=False):
+    sim = Simulation(case_from_dict(raw_case(preconditioner)), echo=False)
+    if squeeze_lean:  # GMRES on the lean LU gets one iteration: every solve must fall back
+        sim.solver.snes.getKSP().setTolerances(max_it=1)
+    summary = sim.run()
+    assert summary["status"] == "finished", summary["message"]
+    return sim, summary
+
+
+def test_lean_and_full_preconditioners_reach_the_same_states():
+    full_sim, full = run("full")
+    assert full_sim.solver.P_lean is None and full["preconditioner_fallbacks"] == 0
+    n3 = 3 * full_sim.scene.n_nodes
+    for squeeze in (False, True):
+        sim, lean = run("lean", squeeze_lean=squeeze)
+        assert sim.solver.P_lean is not None
+        assert np.max(np.abs(sim.integrator.q[:n3] - full_sim.integrator.q[:n3])) < 1e-6
+        assert lean["steps"] == full["steps"] and lean["rejected_steps"] == full["rejected_steps"]
+        if squeeze:
+            # Each solve failed on the lean LU at its first GMRES and went on with the full one.
+            assert lean["preconditioner_fallbacks"] == lean["steps"]
+            assert abs(lean["newton_iterations"] - full["newton_iterations"]) <= 2 + lean["steps"]
+        else:
+            assert lean["preconditioner_fallbacks"] < lean["steps"]
+            assert abs(lean["newton_iterations"] - full["newton_iterations"]) <= 2
+
+
+def test_tip_charge_keeps_the_exact_jacobian_and_one_preconditioner():
+    sim = Simulation(case_from_dict(raw_case(distribution="tip", jacobian="auto")), echo=False)
+    assert not sim.assembler.matrix_free and sim.solver.P_lean is None
+    assert sim.solver.snes_full is sim.solver.snes
