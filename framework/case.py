@@ -117,8 +117,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "stol": Key("float", 1.0e-12, "-", "update tolerance relative to the thread length", positive),
         "max_iterations": Key("int", 25, "-", "Newton iterations before a step is rejected", at_least(1)),
         "preconditioner": Key("str", "lean", "-", "Newton-Krylov only: lean leaves the near pairs between "
-                              "threads out of the LU (the operator keeps them) and finishes a solve whose GMRES "
-                              "fails with the full one; full keeps them always", None, ("lean", "full")),
+                              "threads out of the LU (the operator keeps them); full keeps them", None, ("lean", "full")),
+        "fallback": Key("bool", True, "-", "lean: solve a run's first step on the full LU and go on with it where "
+                        "GMRES fails on the lean one (the same steps as full); false: lean always, a failed "
+                        "solve rejects the step"),
         "line_search": Key("str", "basic", "-", "PETSc line search type (basic: full Newton steps, as the paper)", None, ("bt", "basic", "l2", "cp")),
         "predictor": Key("str", "velocity", "-", "initial Newton guess: old state plus dt*velocity, or the old state",
                          None, ("velocity", "previous")),

@@ -133,6 +133,7 @@ class NewtonSolver:
         self.P_lean = None
         if self.lean_keep is not None:
             self.P_lean = self.coo_matrix(assembler.coo_rows[keep], assembler.coo_cols[keep])
+        self.fallback = solver_config.get("fallback", True)
         self.given = flatten_options(solver_config.get("petsc", {}))
         self.line_search = solver_config["line_search"]
         self.lean_active = self.P_lean is not None
@@ -145,6 +146,12 @@ class NewtonSolver:
         # (unless converged): evaluate both at once. Line searches with trial points do not.
         self.fused = self.snes.getLineSearch().getType() == "basic"
         self._cached = None
+
+    def full_snes(self):
+        """The SNES whose preconditioner is the LU of the whole COO part, built when first needed."""
+        if self.snes_full is None:
+            self.snes_full, self.options_full = self.build_snes(self.J)
+        return self.snes_full, self.options_full
 
     def coo_matrix(self, rows: np.ndarray, cols: np.ndarray):
         """An AIJ matrix with the fixed COO pattern (rows, cols) of the free DOFs."""
@@ -276,22 +283,22 @@ class NewtonSolver:
         self.stol_now = self.stol * max(1.0, np.abs(positions).max() / self.assembler.scene.reference_length)
         free = self.assembler.free
         self.x.setArray(guess[free] - step.q_old[free])
-        self.lean_active = self.P_lean is not None
+        # With the fallback a run's first step, where the threads fly apart from rest, takes the full LU.
+        self.lean_active = self.P_lean is not None and (step.t_old > 0.0 or not self.fallback)
         iterations, linear_iterations, fallback = 0, 0, False
-        snes, options = (self.snes, self.options) if self.lean_active else (self.snes_full, self.options_full)
+        snes, options = (self.snes, self.options) if self.lean_active else self.full_snes()
         while True:
             with ScopedOptions(self.PETSc, options):
                 snes.solve(None, self.x)
             reason = snes.getConvergedReason()
             iterations += snes.getIterationNumber()
             linear_iterations += snes.getLinearSolveIterations()
-            if not (self.lean_active and reason == self.PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE):
+            linear_failure = reason == self.PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
+            if not (self.lean_active and self.fallback and linear_failure):
                 break
             # GMRES failed on the lean preconditioner: go on from the last iterate with the full one.
             self.lean_active, fallback = False, True
-            if self.snes_full is None:
-                self.snes_full, self.options_full = self.build_snes(self.J)
-            snes, options = self.snes_full, self.options_full
+            snes, options = self.full_snes()
             if not np.all(np.isfinite(self.x.getArray(readonly=True))):
                 self.x.setArray(guess[free] - step.q_old[free])
             self._cached = None

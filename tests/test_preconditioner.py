@@ -2,7 +2,8 @@
 
 The lean LU leaves out the Coulomb near pairs between two threads; the
 operator keeps them, so only GMRES's iteration count may change, and a solve
-whose GMRES fails on the lean LU goes on with the full one. Tolerance of the
+whose GMRES fails on the lean LU goes on with the full one (as does a run's
+first step, where the threads fly apart). Tolerance of the
 state comparison: as in tests/test_coulomb_modes.py (ftol = 1e-10 moves nodes
 by < 1e-9 m per step; over ~40 steps the paths agree to ~1e-7 m).
 """
@@ -20,10 +21,11 @@ from gossamer_plugins.coulomb import Coulomb
 from gossamer_plugins.elastic_rod import ElasticRod
 
 
-def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_free"):
+def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_free", fallback=True):
     return {"threads": {"count": 3, "nodes": 30, "length": 0.5},
             "charge": {"total": 7.5e-9, "distribution": distribution}, "air": {}, "field": {"model": "morley"},
-            "time": {"t_end": 0.3}, "solver": {"ftol": 1e-10, "preconditioner": preconditioner},
+            "time": {"t_end": 0.3},
+            "solver": {"ftol": 1e-10, "preconditioner": preconditioner, "fallback": fallback},
             "output": {"vtk": False, "progress": 0.0}, "plugins": {"coulomb": {"jacobian": jacobian}}}
 
 
@@ -46,8 +48,8 @@ def test_lean_preconditioner_leaves_out_exactly_the_near_pairs_between_threads()
     assert exact.lean_keep is None                     # nothing to leave out without the action
 
 
-def run(preconditioner, squeeze_lean=False):
-    sim = Simulation(case_from_dict(raw_case(preconditioner)), echo=False)
+def run(preconditioner, squeeze_lean=False, fallback=True):
+    sim = Simulation(case_from_dict(raw_case(preconditioner, fallback=fallback)), echo=False)
     if squeeze_lean:  # GMRES on the lean LU gets one iteration: every solve must fall back
         sim.solver.snes.getKSP().setTolerances(max_it=1)
     summary = sim.run()
@@ -65,8 +67,9 @@ def test_lean_and_full_preconditioners_reach_the_same_states():
         assert np.max(np.abs(sim.integrator.q[:n3] - full_sim.integrator.q[:n3])) < 1e-6
         assert lean["steps"] == full["steps"] and lean["rejected_steps"] == full["rejected_steps"]
         if squeeze:
-            # Each solve failed on the lean LU at its first GMRES and went on with the full one.
-            assert lean["preconditioner_fallbacks"] == lean["steps"]
+            # The first step is solved on the full LU; every later solve failed on the lean LU at its
+            # first GMRES and went on with the full one.
+            assert lean["preconditioner_fallbacks"] == lean["steps"] - 1
             assert abs(lean["newton_iterations"] - full["newton_iterations"]) <= 2 + lean["steps"]
         else:
             assert lean["preconditioner_fallbacks"] < lean["steps"]
@@ -77,3 +80,23 @@ def test_tip_charge_keeps_the_exact_jacobian_and_one_preconditioner():
     sim = Simulation(case_from_dict(raw_case(distribution="tip", jacobian="auto")), echo=False)
     assert not sim.assembler.matrix_free and sim.solver.P_lean is None
     assert sim.solver.snes_full is sim.solver.snes
+
+
+def test_without_fallback_a_failed_lean_solve_rejects_the_step():
+    raw = raw_case(fallback=False)
+    raw["time"].update({"dt_initial": 1e-4, "dt_min": 5e-5})        # one rejection ends the run
+    sim = Simulation(case_from_dict(raw), echo=False)
+    sim.solver.snes.getKSP().setTolerances(max_it=1)
+    summary = sim.run()
+    assert summary["status"] == "failed" and summary["steps"] == 0
+    assert summary["preconditioner_fallbacks"] == 0
+    assert "DIVERGED_LINEAR_SOLVE" in summary["message"]
+    assert sim.solver.snes_full is None                               # the full LU was never built
+
+
+def test_without_fallback_lean_reaches_the_full_states_where_gmres_never_fails():
+    full_sim, full = run("full")
+    sim, lean = run("lean", fallback=False)
+    assert lean["steps"] == full["steps"] and lean["rejected_steps"] == 0
+    n3 = 3 * full_sim.scene.n_nodes
+    assert np.max(np.abs(sim.integrator.q[:n3] - full_sim.integrator.q[:n3])) < 1e-6
