@@ -4,9 +4,10 @@
 
 Prints the set-up time (scene, terms, pattern, LU ordering), each force term's
 evaluation with its Jacobian, the whole residual and Jacobian, one LU
-factorisation of the sparse part, one matrix-free Jacobian action (uniform
-charge above 100 charged nodes or 25 on a thread) and the peak memory. One core; no time step
-is taken, so even S100u answers in about two minutes.
+factorisation of the sparse part and, for Newton-Krylov, of the lean
+preconditioner's part, one matrix-free Jacobian action (uniform charge above
+100 charged nodes or 25 on a thread) and the peak memory. One core; no time
+step is taken, so even S100u answers in about two minutes.
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ def main(argv=None) -> int:
     solver, assembler = sim.solver, sim.assembler
     ordering = solver.options["pc_factor_mat_ordering_type"]
     print(f"{args.scene}: {assembler.n_free} unknowns, {assembler.n_values} Jacobian entries; set-up "
-          f"{time.perf_counter() - t0:.2f} s (LU ordering {ordering}); peak {peak_mb():.0f} MB")
+          f"{time.perf_counter() - t0:.2f} s (preconditioner LU ordering {ordering}); peak {peak_mb():.0f} MB")
     integ = sim.integrator
     step = integ.context(integ.dt)
     for term in sim.terms:
@@ -66,30 +67,38 @@ def main(argv=None) -> int:
     ms = best_ms(lambda: assembler.residual_and_jacobian(q, step), args.repeats)
     print(f"  {'residual + Jacobian':20s} {ms:9.2f} ms")
     _, values = assembler.residual_and_jacobian(q, step)
-    J = solver.J
-    J.setValuesCOO(values, addv=PETSc.InsertMode.INSERT_VALUES)
-    J.assemble()
-    ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
-    ksp.setOperators(J)
-    ksp.setType("preonly")
-    pc = ksp.getPC()
-    pc.setType("lu")
-    pc.setFactorOrdering(ordering)
-    pc.setFactorShift(PETSc.Mat.FactorShiftType.INBLOCKS)
-    t0 = time.perf_counter()
-    ksp.setUp()
-    factor = pc.getFactorMatrix().getInfo()["nz_used"]
-    print(f"  {'LU factorisation':20s} {1e3 * (time.perf_counter() - t0):9.2f} ms ({factor:.0f} factor entries)")
-    b = J.createVecLeft()
-    b.set(1.0)
-    x = b.duplicate()
-    print(f"  {'LU solve':20s} {best_ms(lambda: ksp.solve(b, x), args.repeats):9.2f} ms")
+    insert = PETSc.InsertMode.INSERT_VALUES
+    solver.J.setValuesCOO(values, addv=insert)
+    solver.J.assemble()
+    _, full_options = solver.full_snes()
+    factors = [("LU factorisation", solver.J, full_options["pc_factor_mat_ordering_type"])]
+    if solver.P_lean is not None:  # the lean preconditioner: no near pairs between threads
+        solver.P_lean.setValuesCOO(values[solver.lean_keep], addv=insert)
+        solver.P_lean.assemble()
+        factors.append(("lean LU", solver.P_lean, ordering))
+    for label, matrix, matrix_ordering in factors:
+        ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
+        ksp.setOperators(matrix)
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("lu")
+        pc.setFactorOrdering(matrix_ordering)
+        pc.setFactorShift(PETSc.Mat.FactorShiftType.INBLOCKS)
+        t0 = time.perf_counter()
+        ksp.setUp()
+        factor = pc.getFactorMatrix().getInfo()["nz_used"]
+        print(f"  {label:20s} {1e3 * (time.perf_counter() - t0):9.2f} ms ({factor:.0f} factor entries, "
+              f"{matrix_ordering})")
+        b = matrix.createVecLeft()
+        b.set(1.0)
+        x = b.duplicate()
+        print(f"  {label.split()[0] + ' solve':20s} {best_ms(lambda: ksp.solve(b, x), args.repeats):9.2f} ms")
+        ksp.destroy()
     if assembler.matrix_free:
         du = np.random.default_rng(0).standard_normal(assembler.n_free)
         ms = best_ms(lambda: assembler.jacobian_action(q, step, du), args.repeats)
         print(f"  {'Jacobian action':20s} {ms:9.2f} ms")
     print(f"peak memory {peak_mb():.0f} MB")
-    ksp.destroy()
     solver.destroy()
     return 0
 

@@ -56,3 +56,12 @@ def test_numpy_yardstick_times_the_all_pairs_sum_of_the_compiled_kernel():
     expected, *_ = far_forces(x, charge, thread, along, 0, -1, adjacent, 8.9875517923e9)
     np.testing.assert_allclose(forces, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
     assert 0.0 < ms < 1e4
+
+
+def test_kernel_timer_prints_one_row_per_size(capsys):
+    from benchmarks.kernels import main
+
+    assert main(["40", "60"]) == 0
+    rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
+    assert [int(r[0]) for r in rows] == [40, 60]
+    assert all(float(value) > 0 for r in rows for value in r[1:])
