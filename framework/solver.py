@@ -10,6 +10,12 @@ is below ``ftol`` in the max norm, or when the Newton update is below
 of stiff forces (EA/dl ~ 1e5 N/m turns eps |x| into ~1e-12 N) and moves no
 node by more than the update.
 
+Newton-Krylov solves (terms with a matrix-free action) precondition GMRES
+with the LU of a lean share of the COO part by default: the entries that
+terms mark with ``lean_dropped`` (Coulomb's near pairs between threads) stay
+in the operator but leave the LU. With ``solver.fallback`` a run's first step
+and any solve whose GMRES fails on the lean LU go on with the full one.
+
 PETSc options come from ``[solver.petsc]`` (nested tables are joined with
 ``_``) and from the command line under the prefix ``gossamer_``; the command
 line wins, and case options are removed from the database after each use so
@@ -139,7 +145,7 @@ class NewtonSolver:
         self.lean_active = self.P_lean is not None
         P = self.P_lean if self.lean_active else self.J
         self.snes, self.options = self.build_snes(P)
-        self.snes_full = self.options_full = None  # built on the lean preconditioner's first failure
+        self.snes_full = self.options_full = None  # built when first needed (first step, fallback)
         if not self.lean_active:
             self.snes_full, self.options_full = self.snes, self.options
         # With full Newton steps every residual is followed by a Jacobian at the same point
