@@ -73,7 +73,7 @@ def main(argv=None) -> int:
     _, full_options = solver.full_snes()
     factors = [("LU factorisation", solver.J, full_options["pc_factor_mat_ordering_type"])]
     if solver.P_lean is not None:  # the lean preconditioner: no near pairs between threads
-        solver.P_lean.setValuesCOO(values[solver.lean_keep], addv=insert)
+        solver.P_lean.setValuesCOO(values.take(solver.lean_index), addv=insert)
         solver.P_lean.assemble()
         factors.append(("lean LU", solver.P_lean, ordering))
     for label, matrix, matrix_ordering in factors:

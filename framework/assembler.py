@@ -77,6 +77,10 @@ class Assembler:
                     cols.append(np.tile(stencils, (1, w)).ravel())
                     drop = term.lean_dropped(index)
                     drop = np.zeros(len(stencils), dtype=bool) if drop is None else np.asarray(drop, dtype=bool)
+                    if drop.shape != (len(stencils),):
+                        raise PluginError(
+                            f"force term '{term.name}': lean_dropped({index}) returned shape {drop.shape}, "
+                            f"expected ({len(stencils)},). Fix: one bool per stencil of the block, or None")
                     dropped.append(np.repeat(drop, w * w))
                     offset += block.size
         rows_global = np.concatenate(rows)

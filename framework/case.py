@@ -119,8 +119,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "preconditioner": Key("str", "lean", "-", "Newton-Krylov only: lean leaves the near pairs between "
                               "threads out of the LU (the operator keeps them); full keeps them", None, ("lean", "full")),
         "fallback": Key("bool", True, "-", "lean: solve a run's first step on the full LU and go on with it where "
-                        "GMRES fails on the lean one (the same steps as full); false: lean always, a failed "
-                        "solve rejects the step"),
+                        "GMRES fails on the lean one; false: lean always, a failed solve rejects the step"),
         "line_search": Key("str", "basic", "-", "PETSc line search type (basic: full Newton steps, as the paper)", None, ("bt", "basic", "l2", "cp")),
         "predictor": Key("str", "velocity", "-", "initial Newton guess: old state plus dt*velocity, or the old state",
                          None, ("velocity", "previous")),

@@ -135,11 +135,13 @@ class NewtonSolver:
             self.A = PETSc.Mat().createPython([n, n], context=self.operator, comm=comm)
             self.A.setUp()
         keep = assembler.lean_keep if assembler.matrix_free else None
-        self.lean_keep = keep if solver_config.get("preconditioner", "lean") == "lean" else None
+        # COO values of the lean preconditioner, as indices (a take is 3x faster than a mask).
+        self.lean_index = None
         self.P_lean = None
-        if self.lean_keep is not None:
-            self.P_lean = self.coo_matrix(assembler.coo_rows[keep], assembler.coo_cols[keep])
-        self.fallback = solver_config.get("fallback", True)
+        if keep is not None and solver_config["preconditioner"] == "lean":
+            self.lean_index = np.flatnonzero(keep)
+            self.P_lean = self.coo_matrix(assembler.coo_rows[self.lean_index], assembler.coo_cols[self.lean_index])
+        self.fallback = solver_config["fallback"]
         self.given = flatten_options(solver_config.get("petsc", {}))
         self.line_search = solver_config["line_search"]
         self.lean_active = self.P_lean is not None
@@ -192,7 +194,7 @@ class NewtonSolver:
                              "ksp_gmres_restart": "100"})
         if "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
                 PREFIX + "pc_factor_mat_ordering_type"):
-            keep = self.lean_keep if P is self.P_lean else slice(None)
+            keep = self.lean_index if P is self.P_lean else slice(None)
             defaults["pc_factor_mat_ordering_type"] = self.cheapest_ordering(
                 assembler.coo_rows[keep], assembler.coo_cols[keep])
         defaults.update(self.given)
@@ -242,7 +244,8 @@ class NewtonSolver:
             self._error = self._error or error
             f.set(np.nan)
 
-    def _jacobian(self, snes, x, J, P):
+    def _jacobian(self, snes, x, A, P):
+        """Fill the COO matrix (the operator's sparse part) and, while lean, the lean preconditioner."""
         try:
             u = x.getArray(readonly=True)
             if self._cached is not None and np.array_equal(self._cached[0], u):
@@ -257,11 +260,11 @@ class NewtonSolver:
         self.J.setValuesCOO(values, addv=insert)
         self.J.assemble()
         if self.lean_active:
-            self.P_lean.setValuesCOO(values[self.lean_keep], addv=insert)
+            self.P_lean.setValuesCOO(values.take(self.lean_index), addv=insert)
             self.P_lean.assemble()
         if self.operator is not None:
             self.operator.linearise_at(x.getArray(readonly=True))
-            J.assemble()
+            A.assemble()
 
     def _converged(self, snes, it, norms):
         Reason = self.PETSc.SNES.ConvergedReason

@@ -193,8 +193,10 @@ class Coulomb(ForceTerm):
         """matrix_free: the near pairs between two threads leave the lean preconditioner.
 
         Without them the LU factors of the threads stay apart (no fill across
-        the layers): 3 ms against 9 ms per factorisation for S8u, 15 against
-        290 ms for S32u, while GMRES needs a few more iterations.
+        the layers): 58,000 against 366,000 factor entries for S8u (1.0-4.5
+        against 7.5 ms), 238,000 against 2.6 million for S32u (4 against
+        180-290 ms; `benchmarks/components.py`), while GMRES needs a few more
+        iterations.
         """
         if index != 0 or not self.has_action:
             return None

@@ -11,7 +11,6 @@ by < 1e-9 m per step; over ~40 steps the paths agree to ~1e-7 m).
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from gossamer import case_from_dict
 from gossamer.assembler import Assembler
@@ -100,3 +99,18 @@ def test_without_fallback_lean_reaches_the_full_states_where_gmres_never_fails()
     assert lean["steps"] == full["steps"] and lean["rejected_steps"] == 0
     n3 = 3 * full_sim.scene.n_nodes
     assert np.max(np.abs(sim.integrator.q[:n3] - full_sim.integrator.q[:n3])) < 1e-6
+
+
+def test_a_lean_mask_of_the_wrong_length_is_a_plugin_error():
+    from gossamer import PluginError
+
+    scene = scene_for({"threads": {"count": 2, "nodes": 6, "length": 0.05, "spacing": 5e-3},
+                       "charge": {"total": 2e-9, "distribution": "uniform"}, "field": {"model": "uniform"}})
+
+    class BadMask(Coulomb):
+        def lean_dropped(self, index):
+            return np.ones(3, dtype=bool) if index == 0 else None
+
+    term = BadMask(scene, {"jacobian": "matrix_free"})
+    with np.testing.assert_raises_regex(PluginError, r"lean_dropped\(0\) returned shape \(3,\), expected"):
+        Assembler(scene, [ElasticRod(scene), term])
