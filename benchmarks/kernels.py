@@ -4,7 +4,7 @@
 
 Random positions in a 0.5 m box, uniform charges; the action is applied to a
 random displacement. Prints n, the forces' and the action's ms per call and
-ns per pair (n (n - 1) / 2 pairs).
+ns per pair (n (n - 1) / 2 pairs); the action both in double and in single precision.
 """
 
 from __future__ import annotations
@@ -37,19 +37,26 @@ def main(argv=None) -> int:
     sizes = [int(a) for a in (argv if argv is not None else sys.argv[1:])] or [800, 3200, 10000]
     rng = np.random.default_rng(0)
     k_e = 8.9875517923e9
-    print(f"{'n':>7} {'forces ms':>10} {'ns/pair':>8} {'action ms':>10} {'ns/pair':>8}")
+    print(f"{'n':>7} {'forces ms':>10} {'ns/pair':>8} {'action ms':>10} {'ns/pair':>8} {'single ms':>10} {'ns/pair':>8}")
     for n in sizes:
         x = [np.ascontiguousarray(c) for c in (0.5 * rng.random((3, n)))]
         d = [np.ascontiguousarray(c) for c in rng.standard_normal((3, n))]
         charge = np.full(n, 2.5e-11)
-        forces_args, action_args = (*x, charge, k_e), (*x, charge, k_e, *d)
-        all_pairs_forces(*forces_args)
-        all_pairs_action(*action_args)  # compiled (or loaded from the cache) before timing
+        single, zero = np.float32, np.zeros(n)
+        forces_args, action_args = (*x, charge, k_e), (*x, zero, zero, zero, charge, k_e, *d, 1.0)
+        # The single-precision pass on O(1) data in high and low parts, as the Coulomb term hands it over.
+        high = [c.astype(single) for c in x]
+        low = [(c - h).astype(single) for c, h in zip(x, high)]
+        single_args = (*high, *low, np.ones(n, single), k_e, *[c.astype(single) for c in d], single(1.0))
+        for function, args in ((all_pairs_forces, forces_args), (all_pairs_action, action_args),
+                               (all_pairs_action, single_args)):
+            function(*args)  # compiled (or loaded from the cache) before timing
         repeats = max(1, int(1e7 / n ** 2))
         pairs = n * (n - 1) / 2
-        tf = best_seconds(all_pairs_forces, forces_args, repeats)
-        ta = best_seconds(all_pairs_action, action_args, repeats)
-        print(f"{n:>7} {1e3 * tf:>10.3f} {1e9 * tf / pairs:>8.2f} {1e3 * ta:>10.3f} {1e9 * ta / pairs:>8.2f}")
+        times = [best_seconds(all_pairs_forces, forces_args, repeats),
+                 best_seconds(all_pairs_action, action_args, repeats),
+                 best_seconds(all_pairs_action, single_args, repeats)]
+        print(f"{n:>7}" + "".join(f" {1e3 * t:>10.3f} {1e9 * t / pairs:>8.2f}" for t in times))
     return 0
 
 

@@ -10,6 +10,8 @@ dimensionless.
 
 from __future__ import annotations
 
+import inspect
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -93,6 +95,9 @@ class Assembler:
         self.lean_keep = ~dropped if dropped.any() else None
         self.term_blocks = {id(t): [b for b in self.blocks if b.term is t] for t in self.terms}
         self.action_terms = [t for t in self.terms if t.has_action]
+        # Plugins written before jacobian_action took rtol still work.
+        self.action_takes_rtol = {id(t): "rtol" in inspect.signature(t.jacobian_action).parameters
+                                  for t in self.action_terms}
         self.inertia_mass = scene.mass[self.free]
 
     @property
@@ -180,17 +185,22 @@ class Assembler:
         """Whether part of the Jacobian is applied matrix-free (Newton-Krylov)."""
         return bool(self.action_terms)
 
-    def jacobian_action(self, q: np.ndarray, step: StepContext, du: np.ndarray) -> np.ndarray:
+    def jacobian_action(self, q: np.ndarray, step: StepContext, du: np.ndarray, rtol: float = 0.0) -> np.ndarray:
         """The scaled Jacobian's matrix-free part applied to free displacements ``du``.
 
         Returns -(dF/dq du) / row_scale on the free DOFs for the blocks that
         are not in COO form; COO values times ``du`` plus this is J du.
+        ``rtol`` (the relative error the caller accepts) reaches the terms
+        whose ``jacobian_action`` takes it.
         """
         dq = np.zeros(self.scene.ndof)
         dq[self.free] = du
         total = np.zeros(self.scene.ndof)
         for term in self.action_terms:
-            actions = term.jacobian_action(q, step, dq)
+            if self.action_takes_rtol[id(term)]:
+                actions = term.jacobian_action(q, step, dq, rtol=rtol)
+            else:
+                actions = term.jacobian_action(q, step, dq)
             for block, action in zip(self.term_blocks[id(term)], actions):
                 if action is not None:
                     total += np.bincount(block.flat, weights=np.ravel(action), minlength=self.scene.ndof)

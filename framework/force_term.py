@@ -103,13 +103,16 @@ class ForceTerm:
         """
         raise NotImplementedError
 
-    def jacobian_action(self, q: np.ndarray, step: StepContext, dq: np.ndarray) -> list:
+    def jacobian_action(self, q: np.ndarray, step: StepContext, dq: np.ndarray, rtol: float = 0.0) -> list:
         """(dF/dq) dq for the blocks whose Jacobian is not in COO form, for terms with ``has_action``.
 
         ``dq`` is a full DOF vector; one entry per stencil block: an array
         (n_stencils, width) for blocks without a COO Jacobian, None for the
         others. The solver then runs Newton-Krylov: the COO part is the
-        preconditioner, COO plus this action the operator.
+        preconditioner, COO plus this action the operator. ``rtol`` is the
+        relative error the caller accepts (0: full precision; GMRES passes a
+        tenth of its own tolerance), so a term may spend less on a looser
+        action, e.g. single precision. Terms may leave the argument out.
         """
         raise NotImplementedError
 

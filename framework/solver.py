@@ -48,6 +48,7 @@ def init_petsc(argv=None):
 
 
 PREFIX = "gossamer_"
+ACTION_SHARE = 0.1  # the matrix-free action's accepted relative error, as a share of GMRES's rtol
 ORDERINGS = ("nd", "rcm")  # LU orderings tried on each pattern (see NewtonSolver.cheapest_ordering)
 
 
@@ -127,6 +128,7 @@ class NewtonSolver:
         self.f = PETSc.Vec().createSeq(n, comm=comm)
         self.J = self.coo_matrix(assembler.coo_rows, assembler.coo_cols)
         self.operator = None
+        self.action_rtol = 0.0
         self.A = self.J
         if assembler.matrix_free:
             # Newton-Krylov: the operator is the COO part plus the terms' matrix-free action,
@@ -190,8 +192,10 @@ class NewtonSolver:
             "pc_factor_shift_type": "inblocks",
         }
         if assembler.matrix_free:
+            # Right preconditioning: GMRES's rtol bounds the true residual, which the rounding of a
+            # single-precision action (1e-7 of J d) cannot stall as it did the preconditioned one.
             defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-4", "ksp_max_it": "100",
-                             "ksp_gmres_restart": "100"})
+                             "ksp_gmres_restart": "100", "ksp_pc_side": "right"})
         if "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
                 PREFIX + "pc_factor_mat_ordering_type"):
             keep = self.lean_index if P is self.P_lean else slice(None)
@@ -205,6 +209,9 @@ class NewtonSolver:
             raise CaseError(assembler.scene.case_source, "solver.petsc",
                             f"PETSc refused the solver options (PETSc error {error.ierr})",
                             "check the option names and values (gossamer run CASE -gossamer_help lists them)") from None
+        if self.operator is not None:
+            # The matrix-free action may err by a tenth of GMRES's relative tolerance.
+            self.action_rtol = ACTION_SHARE * snes.getKSP().getTolerances()[0]
         return snes, defaults
 
     def cheapest_ordering(self, rows: np.ndarray, cols: np.ndarray, candidates=ORDERINGS) -> str:
@@ -342,7 +349,7 @@ class JacobianOperator:
     def mult(self, mat, x, y):
         s = self.solver
         s.J.mult(x, y)
-        action = s.assembler.jacobian_action(self.q, s.step, x.getArray(readonly=True))
+        action = s.assembler.jacobian_action(self.q, s.step, x.getArray(readonly=True), rtol=s.action_rtol)
         y.setArray(y.getArray(readonly=True) + action)
 
 

@@ -21,6 +21,8 @@ from .coulomb_kernels import all_pairs_action, all_pairs_forces, far_forces, pai
 # charge (one charged node per thread) keeps exact: 32 threads 10 s against 200 s matrix_free.
 EXACT_UP_TO = 100
 EXACT_PER_THREAD = 25
+# Callers of jacobian_action that accept this relative error or more get the single-precision pass.
+SINGLE_RTOL = 1e-6
 
 
 def coulomb_nodes(scene):
@@ -232,17 +234,47 @@ class Coulomb(ForceTerm):
         return np.stack([np.bincount(self.pair_a, F[:, u], n) + np.bincount(self.pair_b, F[:, 3 + u], n)
                          for u in range(3)], axis=1)
 
-    def jacobian_action(self, q, step, dq):
+    def jacobian_action(self, q, step, dq, rtol=0.0):
         """(dF/dq) dq of the far pairs (block 1), per charged node (N per unit of dq); block 0 is in COO.
 
         Every pair once, less the near pairs (their share is ~eps of the
-        near coupling, far below the Krylov tolerance).
+        near coupling, far below the Krylov tolerance). With ``rtol`` of at
+        least SINGLE_RTOL the all-pairs pass runs in single precision
+        (:func:`single_precision_action`).
         """
         x = self.scene.positions(q)[self.nodes]
         d = dq[self.node_stencils]
-        total = all_pairs_action(*np.ascontiguousarray(x.T), self.charge, self.k_e, *np.ascontiguousarray(d.T))
+        if rtol >= SINGLE_RTOL:
+            total = single_precision_action(x, self.charge, self.k_e, d)
+        else:
+            zero = np.zeros(x.shape[0])
+            total = all_pairs_action(*np.ascontiguousarray(x.T), zero, zero, zero, self.charge, self.k_e,
+                                     *np.ascontiguousarray(d.T), 1.0)
         return [None, total - pair_action(np.ascontiguousarray(x), self.pair_a, self.pair_b, self.qq,
                                           np.ascontiguousarray(d))]
+
+
+def single_precision_action(x, charge, k_e, d):
+    """All-pairs action (n, 3) in float32 (N per unit of d), on positions about their centre in units of their span.
+
+    Centred and scaled, positions, charges and d are O(1), so nothing under-
+    or overflows; positions go as float32 high and low parts. Against the
+    double-precision pass: 2e-7 to 4e-7 of the action (benchmarks/kernels.py
+    and tests/test_coulomb_modes.py).
+    """
+    d_max = np.abs(d).max()
+    if not d_max > 0.0:
+        return np.zeros_like(d) if d_max == 0.0 else np.full_like(d, np.nan)
+    centre = x.mean(axis=0)
+    span = np.abs(x - centre).max() or 1.0
+    q_max = np.abs(charge).max() or 1.0
+    single = np.float32
+    scaled = (x - centre) / span
+    high = scaled.astype(single)
+    low = (scaled - high).astype(single)
+    return all_pairs_action(*np.ascontiguousarray(high.T), *np.ascontiguousarray(low.T),
+                            (charge / q_max).astype(single), k_e * q_max * q_max * d_max / span ** 3,
+                            *np.ascontiguousarray((d / d_max).T, dtype=single), single(1.0))
 
 
 @hookimpl

@@ -130,31 +130,43 @@ def pair_forces(x, a, b, qq, jacobian):
 
 
 @njit(**FAST)
-def all_pairs_action(px, py, pz, charge, k_e, dx, dy, dz):
+def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     """The Jacobian action (dF/dx) d (n, 3) of every pair i != k, near ones included.
 
     A pass over each whole row with no stores in the inner loop: the row's
     sum is a pure reduction, so the compiler vectorises it (the pair's own
     row i = k adds zero through a select, not a branch). It visits each pair
     twice, yet is 1.8x faster than one scalar pass over the upper triangle,
-    whose scatter to the partners the compiler cannot vectorise (3.1 against
-    5.6 ns per pair at 800 and 3,200 nodes). The near pairs are then taken out
-    with :func:`pair_action`. Positions and d come as separate x, y, z arrays
-    (m). Coincident distinct nodes give inf/NaN: the force evaluation at the
-    same state has refused them already.
+    whose scatter to the partners the compiler cannot vectorise (3.0 against
+    5.6 ns per pair in double precision at 800 and 3,200 nodes). The near
+    pairs are then taken out with :func:`pair_action`.
+
+    All arrays have the precision of ``one`` (1.0 as float64 or float32),
+    which sets the precision of the pass. Each position comes as a high
+    part h and a low part l (x = h + l, l = 0 in double precision), and a
+    pair's r is (h_i - h_k) + (l_i - l_k): the rounding of the positions
+    then errs by eps |r|, not eps |x|, so close pairs far from the origin
+    keep single precision's accuracy (4e-7 against 5e-3 of the action for
+    threads 100 um apart at 0.3 m). Single precision is 2x faster (1.5
+    against 3.0 ns per pair). Coincident distinct nodes give inf/NaN: the
+    force evaluation at the same state has refused them already.
     """
-    n = px.shape[0]
+    n = hx.shape[0]
+    zero, three = one - one, one + one + one
     action = np.empty((n, 3))
     for i in range(n):
-        xi, yi, zi, ui, vi, wi, qi = px[i], py[i], pz[i], dx[i], dy[i], dz[i], charge[i]
-        ax = ay = az = 0.0
+        xi, yi, zi, ui, vi, wi, qi = hx[i], hy[i], hz[i], dx[i], dy[i], dz[i], charge[i]
+        xl, yl, zl = lx[i], ly[i], lz[i]
+        ax = ay = az = zero
         for k in range(n):
-            rx, ry, rz = xi - px[k], yi - py[k], zi - pz[k]
+            rx = (xi - hx[k]) + (xl - lx[k])
+            ry = (yi - hy[k]) + (yl - ly[k])
+            rz = (zi - hz[k]) + (zl - lz[k])
             ux, uy, uz = ui - dx[k], vi - dy[k], wi - dz[k]
-            r2 = rx * rx + ry * ry + rz * rz
-            inv2 = 1.0 / r2 if k != i else 0.0
-            c3 = qi * charge[k] * inv2 * np.sqrt(inv2)
-            c5 = 3.0 * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
+            inv = one / np.sqrt(rx * rx + ry * ry + rz * rz) if k != i else zero
+            inv2 = inv * inv
+            c3 = qi * charge[k] * inv2 * inv
+            c5 = three * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
             ax += c3 * ux - c5 * rx
             ay += c3 * uy - c5 * ry
             az += c3 * uz - c5 * rz
