@@ -108,6 +108,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "grow_after": Key("int", 10, "-", "paper rule: good steps before dt grows", at_least(1)),
         "factor": Key("float", 10.0, "-", "paper rule: factor dt shrinks and grows by", at_least(1.0001)),
         "target_iterations": Key("int", 4, "-", "newton rule: Newton iterations aimed for per step", at_least(1)),
+        "target_linear_iterations": Key("int", 0, "-", "newton rule: GMRES iterations aimed for per Newton "
+                                        "iteration (0: not counted)", non_negative),
         "mode": Key("str", "march", "-", "march: time steps to t_end; terminal: solve for the steady terminal "
                     "state in the far field directly ([terminal], docs/terminal.md)", None, ("march", "terminal")),
     },
