@@ -2,6 +2,7 @@
 
     .venv/bin/python -m benchmarks [S1 S8t ...] [--t-end 1.0] [--csv benchmarks/results.csv]
     .venv/bin/python -m benchmarks --scaling [--csv benchmarks/scaling.csv] [--plot docs/images/scaling.png]
+    .venv/bin/python -m benchmarks S8t S8u --repeat 5    # the fastest of five runs, and the slowest
 
 Scenes (l_t = 0.5 m, N_t = 100, Morley field, Q_t = 2.5 nC per thread for the multi-thread ones):
 S1 one thread (the chamber case), S2t/S2u, S8t/S8u two and eight threads with tip / uniform
@@ -49,8 +50,8 @@ SCALING_THREADS = (1, 2, 4, 8, 16, 32, 64, 100)
 
 COLUMNS = ["scene", "status", "t_end", "wall_s", "cpu_s", "steps", "rejected", "newton_its", "linear_its",
            "newton_per_step", "dt_max_used", "peak_mb", "wall_per_sim_s", "ms_per_step", "ms_per_newton", "numpy_ms",
-           "terminal_velocity", "tip_spread"]
-SHOWN = COLUMNS[:16]
+           "terminal_velocity", "tip_spread", "repeats", "wall_s_max"]
+SHOWN = COLUMNS[:16] + ["repeats", "wall_s_max"]
 
 
 def scene_case(name: str, t_end: float, extra: list[str]):
@@ -158,13 +159,37 @@ def run_in_child(name: str, t_end: float, extra: list[str], timeout: float, budg
     return row
 
 
+def fastest_of(runs: list[dict]) -> dict:
+    """The row of the fastest finished (or budget-stopped) run, with the count and the slowest wall time.
+
+    This machine's timings move by up to 2x from run to run with identical
+    iteration counts (a shared virtual machine), so the fastest of several
+    runs is the reproducible figure; the slowest shows the spread.
+    """
+    timed = [r for r in runs if "wall_s" in r]
+    if not timed:
+        return runs[-1]
+    best = dict(min(timed, key=lambda r: r["wall_s"]))
+    best["repeats"] = len(timed)
+    best["wall_s_max"] = max(r["wall_s"] for r in timed)
+    return best
+
+
 def write_csv(path: Path, rows: list[dict]) -> None:
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=COLUMNS + ["wall_total_s"], extrasaction="ignore")
-        if new:
+    """Append rows; a file written before a column was added is rewritten with the new header."""
+    fields = COLUMNS + ["wall_total_s"]
+    old = []
+    if path.exists():
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            if reader.fieldnames != fields:
+                old = list(reader)
+    mode = "w" if old or not path.exists() else "a"
+    with open(path, mode, newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
+        if mode == "w":
             writer.writeheader()
-        writer.writerows(rows)
+        writer.writerows(old + rows)
 
 
 def fitted_exponent(nodes, cost) -> float:
@@ -215,6 +240,8 @@ def main(argv=None) -> int:
                         help=f"the scaling series: n_t in {SCALING_THREADS}, tip and uniform")
     parser.add_argument("--max-threads", type=int, default=100, help="scaling: largest n_t")
     parser.add_argument("--plot", default=None, help="scaling: write the log-log plot here")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="runs per scene; the table keeps the fastest and the slowest wall time")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
@@ -227,7 +254,8 @@ def main(argv=None) -> int:
     rows = []
     print(" ".join(f"{c:>12s}" for c in SHOWN), flush=True)
     for name in scenes:
-        row = run_in_child(name, args.t_end, args.set, args.timeout, args.budget)
+        row = fastest_of([run_in_child(name, args.t_end, args.set, args.timeout, args.budget)
+                          for _ in range(max(args.repeat, 1))])
         rows.append(row)
         print(" ".join(f"{str(row.get(c, '')):>12s}" for c in SHOWN), flush=True)
     if args.csv:

@@ -122,6 +122,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                               "threads out of the LU (the operator keeps them); full keeps them", None, ("lean", "full")),
         "fallback": Key("bool", True, "-", "lean: solve a run's first step on the full LU and go on with it where "
                         "GMRES fails on the lean one; false: lean always, a failed solve rejects the step"),
+        "fallback_max_cost": Key("float", 100.0, "-", "fallback: after the first step, solves fall back only while "
+                                 "the full LU's counted factorisation work is at most this many lean ones", positive),
         "line_search": Key("str", "basic", "-", "PETSc line search type (basic: full Newton steps, as the paper)", None, ("bt", "basic", "l2", "cp")),
         "predictor": Key("str", "velocity", "-", "initial Newton guess: old state plus dt*velocity, or the old state",
                          None, ("velocity", "previous")),

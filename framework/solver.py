@@ -14,7 +14,8 @@ Newton-Krylov solves (terms with a matrix-free action) precondition GMRES
 with the LU of a lean share of the COO part by default: the entries that
 terms mark with ``lean_dropped`` (Coulomb's near pairs between threads) stay
 in the operator but leave the LU. With ``solver.fallback`` a run's first step
-and any solve whose GMRES fails on the lean LU go on with the full one.
+and any solve whose GMRES fails on the lean LU go on with the full one, the
+latter while the full LU costs at most ``solver.fallback_max_cost`` lean ones.
 
 PETSc options come from ``[solver.petsc]`` (nested tables are joined with
 ``_``) and from the command line under the prefix ``gossamer_``; the command
@@ -144,6 +145,8 @@ class NewtonSolver:
             self.lean_index = np.flatnonzero(keep)
             self.P_lean = self.coo_matrix(assembler.coo_rows[self.lean_index], assembler.coo_cols[self.lean_index])
         self.fallback = solver_config["fallback"]
+        self.fallback_max_cost = solver_config["fallback_max_cost"]
+        self.factor_work = {}  # "lean"/"full": counted LU multiply-adds of the ordering taken (if counted)
         self.given = flatten_options(solver_config.get("petsc", {}))
         self.line_search = solver_config["line_search"]
         self.lean_active = self.P_lean is not None
@@ -156,6 +159,22 @@ class NewtonSolver:
         # (unless converged): evaluate both at once. Line searches with trial points do not.
         self.fused = self.snes.getLineSearch().getType() == "basic"
         self._cached = None
+
+    @property
+    def fallback_pays(self) -> bool:
+        """Whether a failed lean solve after the first step may go on with the full LU.
+
+        Only while the full factorisation's counted work is at most
+        ``fallback_max_cost`` lean ones: S8u's full LU counts 36 times the
+        lean one's work and its fallbacks pay; n16u's 115 and S32u's 192 times,
+        and there rejecting the step was as fast (n16u) or 2x faster (S32u,
+        53 against 103 s). Unknown (orderings given by hand, full LU not yet
+        built) counts as paying.
+        """
+        if not self.fallback:
+            return False
+        lean, full = self.factor_work.get("lean"), self.factor_work.get("full")
+        return lean is None or full is None or full <= self.fallback_max_cost * lean
 
     def full_snes(self):
         """The SNES whose preconditioner is the LU of the whole COO part, built when first needed."""
@@ -198,9 +217,11 @@ class NewtonSolver:
                              "ksp_gmres_restart": "100", "ksp_pc_side": "right"})
         if "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
                 PREFIX + "pc_factor_mat_ordering_type"):
-            keep = self.lean_index if P is self.P_lean else slice(None)
+            lean = P is self.P_lean
+            keep = self.lean_index if lean else slice(None)
             defaults["pc_factor_mat_ordering_type"] = self.cheapest_ordering(
                 assembler.coo_rows[keep], assembler.coo_cols[keep])
+            self.factor_work["lean" if lean else "full"] = min(self.factor_flops.values())
         defaults.update(self.given)
         try:
             with ScopedOptions(PETSc, defaults):
@@ -310,7 +331,7 @@ class NewtonSolver:
             iterations += snes.getIterationNumber()
             linear_iterations += snes.getLinearSolveIterations()
             linear_failure = reason == self.PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
-            if not (self.lean_active and self.fallback and linear_failure):
+            if not (self.lean_active and self.fallback_pays and linear_failure):
                 break
             # GMRES failed on the lean preconditioner: go on from the last iterate with the full one.
             self.lean_active, fallback = False, True

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.__main__ import fitted_exponent, numpy_all_pairs, plot_scaling
+from benchmarks.__main__ import COLUMNS, fastest_of, fitted_exponent, numpy_all_pairs, plot_scaling, write_csv
 from gossamer_plugins.coulomb_kernels import far_forces
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,3 +65,26 @@ def test_kernel_timer_prints_one_row_per_size(capsys):
     rows = [line.split() for line in capsys.readouterr().out.splitlines()[1:]]
     assert [int(r[0]) for r in rows] == [40, 60]
     assert all(float(value) > 0 for r in rows for value in r[1:])
+
+
+def test_repeats_keep_the_fastest_run_and_report_the_slowest():
+    runs = [{"scene": "S8u", "wall_s": w, "steps": 39} for w in (2.3, 1.5, 1.8)]
+    best = fastest_of(runs + [{"scene": "S8u", "status": "timeout after 10 s"}])
+    assert best["wall_s"] == 1.5 and best["wall_s_max"] == 2.3 and best["repeats"] == 3
+    only_failed = [{"scene": "S8u", "status": "error: boom"}]
+    assert fastest_of(only_failed) == only_failed[0]
+
+
+def test_csv_written_before_a_new_column_is_rewritten_with_the_new_header(tmp_path):
+    path = tmp_path / "results.csv"
+    old_fields = [c for c in COLUMNS if c not in ("repeats", "wall_s_max")]
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=old_fields)
+        writer.writeheader()
+        writer.writerow({"scene": "S1", "wall_s": 0.2})
+    write_csv(path, [{"scene": "S8u", "wall_s": 1.5, "repeats": 3, "wall_s_max": 2.3}])
+    write_csv(path, [{"scene": "S8t", "wall_s": 0.5, "repeats": 1, "wall_s_max": 0.5}])
+    rows = list(csv.DictReader(open(path)))
+    assert [r["scene"] for r in rows] == ["S1", "S8u", "S8t"]
+    assert rows[0]["wall_s"] == "0.2" and rows[0]["repeats"] == ""
+    assert rows[1]["wall_s_max"] == "2.3"

@@ -20,11 +20,12 @@ from gossamer_plugins.coulomb import Coulomb
 from gossamer_plugins.elastic_rod import ElasticRod
 
 
-def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_free", fallback=True):
+def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_free", fallback=True, max_cost=100.0):
     return {"threads": {"count": 3, "nodes": 30, "length": 0.5},
             "charge": {"total": 7.5e-9, "distribution": distribution}, "air": {}, "field": {"model": "morley"},
             "time": {"t_end": 0.3},
-            "solver": {"ftol": 1e-10, "preconditioner": preconditioner, "fallback": fallback},
+            "solver": {"ftol": 1e-10, "preconditioner": preconditioner, "fallback": fallback,
+                       "fallback_max_cost": max_cost},
             "output": {"vtk": False, "progress": 0.0}, "plugins": {"coulomb": {"jacobian": jacobian}}}
 
 
@@ -114,3 +115,25 @@ def test_a_lean_mask_of_the_wrong_length_is_a_plugin_error():
     term = BadMask(scene, {"jacobian": "matrix_free"})
     with np.testing.assert_raises_regex(PluginError, r"lean_dropped\(0\) returned shape \(3,\), expected"):
         Assembler(scene, [ElasticRod(scene), term])
+
+
+def test_fallback_stops_where_the_full_lu_costs_more_than_fallback_max_cost_lean_ones():
+    sim = Simulation(case_from_dict(raw_case()), echo=False)
+    sim.solver.full_snes()
+    work = sim.solver.factor_work
+    ratio = work["full"] / work["lean"]
+    assert ratio > 1.0                                   # the cross-thread pairs fill the full LU
+    for max_cost, pays in ((2.0 * ratio, True), (0.5 * ratio, False)):
+        sim.solver.fallback_max_cost = max_cost
+        assert sim.solver.fallback_pays is pays
+
+    raw = raw_case(max_cost=0.5 * ratio)
+    raw["time"].update({"dt_initial": 1e-4, "dt_min": 5e-5})        # one rejection ends the run
+    sim = Simulation(case_from_dict(raw), echo=False)
+    sim.solver.snes.getKSP().setTolerances(max_it=1)                 # every lean solve fails
+    summary = sim.run()
+    # The first step is solved on the full LU; the second fails on the lean one and, the full LU
+    # being too dear, is rejected instead of falling back.
+    assert summary["status"] == "failed" and summary["steps"] == 1
+    assert summary["preconditioner_fallbacks"] == 0
+    assert "DIVERGED_LINEAR_SOLVE" in summary["message"]
