@@ -259,8 +259,8 @@ def single_precision_action(x, charge, k_e, d):
 
     Centred and scaled, positions, charges and d are O(1), so nothing under-
     or overflows; positions go as float32 high and low parts. Against the
-    double-precision pass: 2e-7 to 4e-7 of the action (benchmarks/kernels.py
-    and tests/test_coulomb_modes.py).
+    double-precision pass: 2e-7 to 4e-7 of the action, 1e-6 to 3e-6 of the
+    far pairs' share at S8u's states (tests/test_single_precision.py).
     """
     d_max = np.abs(d).max()
     if not d_max > 0.0:
