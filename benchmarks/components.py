@@ -6,7 +6,8 @@ Prints the set-up time (scene, terms, pattern, LU ordering), each force term's
 evaluation with its Jacobian, the whole residual and Jacobian, one LU
 factorisation of the sparse part and, for Newton-Krylov, of the lean
 preconditioner's part, one matrix-free Jacobian action (uniform charge above
-100 charged nodes or 25 on a thread) and the peak memory. One core; no time
+100 charged nodes or 25 on a thread), exact and at the accuracy GMRES asks
+for, and the peak memory. One core; no time
 step is taken, so even S100u answers in about two minutes.
 """
 
@@ -96,8 +97,9 @@ def main(argv=None) -> int:
         ksp.destroy()
     if assembler.matrix_free:
         du = np.random.default_rng(0).standard_normal(assembler.n_free)
-        ms = best_ms(lambda: assembler.jacobian_action(q, step, du), args.repeats)
-        print(f"  {'Jacobian action':20s} {ms:9.2f} ms")
+        for label, rtol in (("Jacobian action", 0.0), ("action for GMRES", solver.action_rtol)):
+            ms = best_ms(lambda: assembler.jacobian_action(q, step, du, rtol=rtol), args.repeats)
+            print(f"  {label:20s} {ms:9.2f} ms (rtol {rtol:g})")
     print(f"peak memory {peak_mb():.0f} MB")
     solver.destroy()
     return 0

@@ -231,7 +231,6 @@ class NewtonSolver:
                             f"PETSc refused the solver options (PETSc error {error.ierr})",
                             "check the option names and values (gossamer run CASE -gossamer_help lists them)") from None
         if self.operator is not None:
-            # The matrix-free action may err by a tenth of GMRES's relative tolerance.
             self.action_rtol = ACTION_SHARE * snes.getKSP().getTolerances()[0]
         return snes, defaults
 
