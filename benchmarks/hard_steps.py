@@ -1,0 +1,208 @@
+"""Where a scene's steps get hard: its crowding layer by layer, and GMRES on a step's Newton systems.
+
+    .venv/bin/python benchmarks/hard_steps.py march S100u 4e-4 s100u.npz [--set KEY=VALUE ...]
+    .venv/bin/python benchmarks/hard_steps.py layers S100u s100u.npz
+    .venv/bin/python benchmarks/hard_steps.py step S100u s100u.npz 1e-4 [--spider-layers 1,2,4] [--full]
+
+``march`` advances a benchmark scene to a time and saves (t, q, v). ``layers``
+prints, for each position along the threads, the closest node of another
+thread and the repulsion's stiffness sum_k k_e q_i q_k / r_ik^3 (N/m) over the
+other threads' nodes: where it exceeds drag/dt, the lean preconditioner,
+which holds no coupling between threads, misses the step's dominant term.
+``step`` takes one backward-Euler step of ``dt`` from the saved state and, for
+each Newton iteration, solves the Newton system with scipy's GMRES (the
+solver's rtol and restart) on several preconditioners: the lean LU, the lean
+LU plus every pair between threads among the first K layers (the spider's
+crowded neighbourhood), and with ``--full`` the solver's full LU. It prints
+the iterations and the true relative residual each needed, and, with
+``--modes``, the largest eigenvalues of J P^-1 - 1 (Arnoldi). The Newton
+update taken is the lean one's. Diagnostics only: nothing here is on the
+solver's path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import scipy.sparse as sp  # noqa: E402
+import scipy.sparse.linalg as sla  # noqa: E402
+
+CHUNK = 512  # rows of the crowding table computed at once (CHUNK x n distances)
+
+
+def build(scene_name: str, extra: list[str]):
+    from benchmarks.__main__ import scene_case
+    from gossamer.simulation import Simulation
+    from gossamer.solver import init_petsc
+
+    init_petsc([])
+    return Simulation(scene_case(scene_name, 1.0, extra), None, echo=False)
+
+
+def march(sim, t_stop: float, echo=print) -> dict:
+    """Advance the simulation's integrator to ``t_stop``; (t, q, v) as a dict of arrays."""
+    integ = sim.integrator
+    t0 = time.perf_counter()
+    while integ.t < t_stop * (1.0 - 1e-12):
+        record, rejected = integ.advance(t_stop - integ.t)
+        echo(f"t={integ.t:.4g} s dt={record.dt:.3g} s newton={record.iterations} "
+             f"gmres={record.linear_iterations} rejected={len(rejected)} wall={time.perf_counter() - t0:.1f} s")
+    return {"t": np.array(integ.t), "q": integ.q.copy(), "v": integ.v.copy()}
+
+
+def coulomb_term(sim):
+    for term in sim.terms:
+        if term.name == "coulomb":
+            return term
+    raise SystemExit("this scene has no Coulomb term")
+
+
+def layer_crowding(scene, q: np.ndarray, k_e: float) -> dict:
+    """Per position along the threads (n_per,): min/median closest other-thread node (m), max/median stiffness (N/m)."""
+    x = scene.positions(q)[1:]
+    charge = scene.charge[1:]
+    thread = scene.node_thread[1:]
+    nearest = np.empty(x.shape[0])
+    stiffness = np.empty(x.shape[0])
+    for start in range(0, x.shape[0], CHUNK):
+        rows = slice(start, start + CHUNK)
+        r = np.linalg.norm(x[rows, None, :] - x[None, :, :], axis=2)
+        r[thread[rows, None] == thread[None, :]] = np.inf
+        nearest[rows] = r.min(axis=1)
+        stiffness[rows] = (k_e * np.abs(charge[rows, None] * charge[None, :]) / r ** 3).sum(axis=1)
+    n_per = scene.nodes_per_thread
+    nearest, stiffness = nearest.reshape(-1, n_per), stiffness.reshape(-1, n_per)
+    return {"nearest_min": nearest.min(axis=0), "nearest_median": np.median(nearest, axis=0),
+            "stiffness_max": stiffness.max(axis=0), "stiffness_median": np.median(stiffness, axis=0)}
+
+
+def spider_block(sim, q: np.ndarray, layers: int) -> sp.csr_matrix:
+    """Scaled Jacobian (free DOFs) of every pair between threads among the first ``layers`` nodes of each thread."""
+    from gossamer_plugins.coulomb_kernels import pair_forces
+
+    scene, assembler, coulomb = sim.scene, sim.assembler, coulomb_term(sim)
+    node = np.arange(1, scene.n_nodes)
+    nodes = node[(node - 1) % scene.nodes_per_thread < layers]
+    a, b = np.triu_indices(nodes.size, k=1)
+    cross = scene.node_thread[nodes[a]] != scene.node_thread[nodes[b]]
+    a, b = a[cross].astype(np.int64), b[cross].astype(np.int64)
+    x = np.ascontiguousarray(scene.positions(q)[nodes])
+    qq = coulomb.k_e * scene.charge[nodes[a]] * scene.charge[nodes[b]]
+    _, jac, _, _ = pair_forces(x, a, b, qq, True)
+    dofs = np.concatenate([scene.node_dofs(nodes[a]), scene.node_dofs(nodes[b])], axis=1)
+    rows_global = np.repeat(dofs, 6, axis=1).ravel()
+    rows, cols = assembler.free_index[rows_global], assembler.free_index[np.tile(dofs, (1, 6)).ravel()]
+    values = -jac.ravel() / assembler.row_scale[rows_global]
+    keep = (rows >= 0) & (cols >= 0)
+    n = assembler.n_free
+    return sp.coo_matrix((values[keep], (rows[keep], cols[keep])), shape=(n, n)).tocsr()
+
+
+def gmres_count(operator, rhs, precondition, rtol: float, restart: int, max_it: int) -> tuple[int, float, np.ndarray]:
+    """scipy GMRES on operator x = rhs with right-hand preconditioner solve; (iterations, true rel. residual, x)."""
+    count = [0]
+
+    def tick(_):
+        count[0] += 1
+
+    M = sla.LinearOperator(operator.shape, matvec=precondition)
+    x, _ = sla.gmres(operator, rhs, M=M, rtol=rtol, restart=restart, maxiter=max(1, max_it // restart),
+                     callback=tick, callback_type="pr_norm")
+    relative = float(np.linalg.norm(operator @ x - rhs) / np.linalg.norm(rhs))
+    return count[0], relative, x
+
+
+def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newton=3, modes=False,
+                 max_it=1000, echo=print) -> list[dict]:
+    """Newton systems of one step of ``dt`` from ``state``; per iteration the residual and each preconditioner's GMRES."""
+    from gossamer.force_term import StepContext
+
+    scene, assembler, solver = sim.scene, sim.assembler, sim.solver
+    q_old, v_old = state["q"], state["v"]
+    step = StepContext(t_old=float(state["t"]), dt=dt, q_old=q_old, v_old=v_old)
+    for term in sim.terms:
+        term.begin_step(q_old, step)
+    q = q_old + dt * v_old
+    q[scene.fixed] = q_old[scene.fixed]
+    rtol, _, _, _ = solver.snes.getKSP().getTolerances()
+    restart = int(solver.options.get("ksp_gmres_restart", 100))
+    n = assembler.n_free
+    inside = (assembler.coo_rows >= 0) & (assembler.coo_cols >= 0)
+    lean = inside & assembler.lean_keep if assembler.lean_keep is not None else inside
+    rows = []
+    for iteration in range(newton):
+        residual, values = assembler.residual_and_jacobian(q, step)
+        J = sp.coo_matrix((values[inside], (assembler.coo_rows[inside], assembler.coo_cols[inside])),
+                          shape=(n, n)).tocsr()
+        P = sp.coo_matrix((values[lean], (assembler.coo_rows[lean], assembler.coo_cols[lean])),
+                          shape=(n, n)).tocsc()
+        at = q.copy()
+        operator = sla.LinearOperator((n, n), matvec=lambda u, at=at: J @ u + assembler.jacobian_action(
+            at, step, u, rtol=solver.action_rtol))
+        candidates = [("lean", P)] + [(f"lean + {k} spider layers", (P + spider_block(sim, q, k)).tocsc())
+                                      for k in spider_layers] + ([("full", J.tocsc())] if full else [])
+        row = {"iteration": iteration, "residual": float(np.abs(residual).max()), "solves": []}
+        update = None
+        for label, matrix in candidates:
+            t0 = time.perf_counter()
+            lu = sla.splu(matrix, permc_spec="COLAMD")
+            factor_s = time.perf_counter() - t0
+            its, relative, x = gmres_count(operator, -residual, lu.solve, rtol, restart, max_it)
+            solve = {"preconditioner": label, "gmres": its, "relative_residual": relative,
+                     "factor_entries": int(lu.L.nnz + lu.U.nnz), "factor_s": round(factor_s, 3)}
+            if modes:
+                shifted = sla.LinearOperator((n, n), matvec=lambda y, lu=lu: operator @ lu.solve(y) - y)
+                solve["outliers"] = sla.eigs(shifted, k=6, which="LM", tol=1e-3, maxiter=300,
+                                             return_eigenvectors=False)
+            row["solves"].append(solve)
+            update = x if update is None else update
+        echo(f"newton {iteration}: |R| = {row['residual']:.3g}; " + "; ".join(
+            f"{s['preconditioner']}: {s['gmres']} GMRES (rel. residual {s['relative_residual']:.1e}, "
+            f"{s['factor_entries']:,} LU entries)" + (f", outliers of J P^-1 - 1 {np.round(np.sort_complex(s['outliers']), 2)}"
+                                                       if modes else "") for s in row["solves"]))
+        rows.append(row)
+        q = q.copy()
+        q[assembler.free] += update
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="benchmarks/hard_steps.py")
+    parser.add_argument("command", choices=("march", "layers", "step"))
+    parser.add_argument("scene")
+    parser.add_argument("rest", nargs="+", help="march: T_STOP FILE; layers: FILE; step: FILE DT")
+    parser.add_argument("--set", action="append", default=[])
+    parser.add_argument("--spider-layers", default="", help="comma-separated K values for the step command")
+    parser.add_argument("--full", action="store_true", help="step: also the full LU")
+    parser.add_argument("--modes", action="store_true", help="step: also the outlying eigenvalues of J P^-1")
+    parser.add_argument("--newton", type=int, default=3)
+    args = parser.parse_args(argv)
+    sim = build(args.scene, args.set)
+    if args.command == "march":
+        t_stop, path = float(args.rest[0]), args.rest[1]
+        np.savez(path, **march(sim, t_stop))
+        return 0
+    state = dict(np.load(args.rest[0]))
+    if args.command == "layers":
+        table = layer_crowding(sim.scene, state["q"], coulomb_term(sim).k_e)
+        print(f"t = {float(state['t']):.4g} s\nlayer  closest other thread min / median (mm)  stiffness max / median (N/m)")
+        for j in range(sim.scene.nodes_per_thread):
+            print(f"{j:5d}  {1e3 * table['nearest_min'][j]:10.3f} / {1e3 * table['nearest_median'][j]:.3f}"
+                  f"  {table['stiffness_max'][j]:14.3g} / {table['stiffness_median'][j]:.3g}")
+        return 0
+    layers = [int(k) for k in args.spider_layers.split(",") if k]
+    step_systems(sim, state, float(args.rest[1]), layers, args.full, args.newton, args.modes)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

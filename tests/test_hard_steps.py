@@ -1,0 +1,93 @@
+"""benchmarks/hard_steps.py: crowding per layer, the spider block's Jacobian, GMRES on a step's Newton systems."""
+
+import numpy as np
+import pytest
+
+from benchmarks.hard_steps import build, gmres_count, layer_crowding, march, spider_block, step_systems
+
+
+@pytest.fixture(scope="module")
+def marched():
+    sim = build("n2u", [])          # two uniform threads, 200 charged nodes: Newton-Krylov
+    state = march(sim, 1e-3, echo=lambda _: None)
+    return sim, state
+
+
+def cross_thread_forces(scene, q, nodes, k_e):
+    """Direct numpy sum: Coulomb force (n_nodes, 3) on ``nodes`` from the other threads' nodes among ``nodes``."""
+    x = scene.positions(q)[nodes]
+    r = x[:, None, :] - x[None, :, :]
+    d = np.linalg.norm(r, axis=2)
+    other = scene.node_thread[nodes][:, None] != scene.node_thread[nodes][None, :]
+    qq = k_e * scene.charge[nodes][:, None] * scene.charge[nodes][None, :]
+    w = np.where(other, qq / np.where(other, d, 1.0) ** 3, 0.0)
+    force = np.zeros((scene.n_nodes, 3))
+    force[nodes] = (w[:, :, None] * r).sum(axis=1)
+    return force
+
+
+def test_crowding_matches_a_direct_search(marched):
+    sim, state = marched
+    scene = sim.scene
+    table = layer_crowding(scene, state["q"], 8.9875517923e9)
+    x = scene.positions(state["q"])
+    n_per = scene.nodes_per_thread
+    for layer in (0, 1, n_per - 1):
+        a, b = x[1 + layer], x[1 + n_per:][:, :]          # thread 0's node against all of thread 1
+        assert table["nearest_min"][layer] <= np.linalg.norm(b - a, axis=1).min() + 1e-15
+        assert table["nearest_min"][layer] > 0.0
+    assert np.all(table["stiffness_max"] >= table["stiffness_median"])
+    # Near the spider the threads are closest: the first layer is the stiffest.
+    assert table["stiffness_median"][0] == table["stiffness_median"].max()
+
+
+@pytest.mark.parametrize("layers", [1, 3])
+def test_spider_block_is_the_jacobian_of_the_cross_thread_pairs(marched, layers):
+    sim, state = marched
+    scene, assembler = sim.scene, sim.assembler
+    q = state["q"]
+    node = np.arange(1, scene.n_nodes)
+    nodes = node[(node - 1) % scene.nodes_per_thread < layers]
+    k_e = 8.9875517923e9
+    block = spider_block(sim, q, layers)
+    u = np.random.default_rng(layers).standard_normal(assembler.n_free)
+    du = np.zeros(scene.ndof)
+    du[assembler.free] = u
+    h = 1e-7
+    plus = cross_thread_forces(scene, q + h * du, nodes, k_e).ravel()
+    minus = cross_thread_forces(scene, q - h * du, nodes, k_e).ravel()
+    dF = np.zeros(scene.ndof)
+    dF[: 3 * scene.n_nodes] = (plus - minus) / (2 * h)
+    expected = -dF[assembler.free] / assembler.row_scale[assembler.free]
+    assert np.linalg.norm(block @ u - expected) <= 1e-6 * np.linalg.norm(expected)
+    assert np.linalg.norm(expected) > 0.0
+
+
+def test_gmres_count_solves_and_counts():
+    import scipy.sparse as sp
+
+    n = 50
+    A = sp.diags([np.full(n - 1, -1.0), np.linspace(3.0, 4.0, n), np.full(n - 1, -1.0)], [-1, 0, 1]).tocsr()
+    b = np.ones(n)
+    its, relative, x = gmres_count(A, b, lambda r: r / A.diagonal(), 1e-8, 20, 200)
+    assert relative <= 1e-8 * 10 and its >= 2
+    exact, _, _ = gmres_count(A, b, lambda r: sp.linalg.spsolve(A.tocsc(), r), 1e-8, 20, 200)
+    assert exact == 1                                       # an exact preconditioner: one iteration
+
+
+def test_step_systems_report_each_newton_iteration(marched):
+    sim, state = marched
+    rows = step_systems(sim, state, 1e-3, spider_layers=(sim.scene.nodes_per_thread,), full=True, newton=3,
+                        echo=lambda _: None)
+    assert [r["iteration"] for r in rows] == [0, 1, 2]
+    assert rows[-1]["residual"] < rows[0]["residual"]          # Newton on the lean updates converges
+    for row in rows:
+        labels = [s["preconditioner"] for s in row["solves"]]
+        assert labels == ["lean", f"lean + {sim.scene.nodes_per_thread} spider layers", "full"]
+        for solve in row["solves"]:
+            assert solve["gmres"] >= 1 and solve["relative_residual"] < 1e-3
+    # Every pair between the two threads in the LU: the lean LU's and the full LU's missing couplings are in,
+    # so GMRES needs no more iterations than with either.
+    first = {s["preconditioner"]: s for s in rows[0]["solves"]}
+    assert first[labels[1]]["gmres"] <= min(first["lean"]["gmres"], first["full"]["gmres"])
+    assert first[labels[1]]["factor_entries"] > first["full"]["factor_entries"] > first["lean"]["factor_entries"]
