@@ -3,8 +3,11 @@
     .venv/bin/python benchmarks/hard_steps.py march S100u 4e-4 s100u.npz [--set KEY=VALUE ...]
     .venv/bin/python benchmarks/hard_steps.py layers S100u s100u.npz
     .venv/bin/python benchmarks/hard_steps.py step S100u s100u.npz 1e-4 [--spider-layers 1,2,4] [--full]
+    .venv/bin/python benchmarks/hard_steps.py resume S100u s100u.npz 90 [--set KEY=VALUE ...]
 
-``march`` advances a benchmark scene to a time and saves (t, q, v). ``layers``
+``march`` advances a benchmark scene to a time and saves (t, q, v); ``resume``
+marches on from a saved state for a wall budget (s), with its own settings,
+starting at the rule's dt_initial (``--set time.dt_initial=...``). ``layers``
 prints, for each position along the threads, the closest node of another
 thread and the repulsion's stiffness sum_k k_e q_i q_k / r_ik^3 (N/m) over the
 other threads' nodes: where it exceeds drag/dt, the lean preconditioner,
@@ -13,7 +16,9 @@ which holds no coupling between threads, misses the step's dominant term.
 each Newton iteration, solves the Newton system with scipy's GMRES (the
 solver's rtol and restart) on several preconditioners: the lean LU, the lean
 LU plus every pair between threads among the first K layers (the spider's
-crowded neighbourhood), and with ``--full`` the solver's full LU. It prints
+crowded neighbourhood), with ``--full`` the solver's full LU and with
+``--same-layer`` the lean LU plus every pair between threads at the same
+height. It prints
 the iterations and the true relative residual each needed, and, with
 ``--modes``, the largest eigenvalues of J P^-1 - 1 (Arnoldi). The Newton
 update taken is the lean one's. Diagnostics only: nothing here is on the
@@ -59,6 +64,24 @@ def march(sim, t_stop: float, echo=print) -> dict:
     return {"t": np.array(integ.t), "q": integ.q.copy(), "v": integ.v.copy()}
 
 
+def resume(sim, state: dict, budget: float, echo=print) -> dict:
+    """March on from ``state`` for ``budget`` wall seconds; steps, rejections and iterations done, and t reached."""
+    integ = sim.integrator
+    integ.t, integ.q, integ.v = float(state["t"]), state["q"].copy(), state["v"].copy()
+    done = {"t_start": integ.t, "steps": 0, "rejected": 0, "newton": 0, "gmres": 0}
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < budget and integ.t < 1.0:
+        record, rejected = integ.advance(1.0 - integ.t)
+        done["steps"] += 1
+        done["rejected"] += len(rejected)
+        done["newton"] += record.iterations + sum(r.iterations for r in rejected)
+        done["gmres"] += record.linear_iterations + sum(r.linear_iterations for r in rejected)
+        echo(f"t={integ.t:.4g} s dt={record.dt:.3g} s newton={record.iterations} "
+             f"gmres={record.linear_iterations} rejected={len(rejected)} wall={time.perf_counter() - t0:.1f} s")
+    done.update(t=integ.t, wall_s=time.perf_counter() - t0)
+    return done
+
+
 def coulomb_term(sim):
     for term in sim.terms:
         if term.name == "coulomb":
@@ -87,18 +110,33 @@ def layer_crowding(scene, q: np.ndarray, k_e: float) -> dict:
 
 def spider_block(sim, q: np.ndarray, layers: int) -> sp.csr_matrix:
     """Scaled Jacobian (free DOFs) of every pair between threads among the first ``layers`` nodes of each thread."""
-    from gossamer_plugins.coulomb_kernels import pair_forces
-
-    scene, assembler, coulomb = sim.scene, sim.assembler, coulomb_term(sim)
+    scene = sim.scene
     node = np.arange(1, scene.n_nodes)
     nodes = node[(node - 1) % scene.nodes_per_thread < layers]
     a, b = np.triu_indices(nodes.size, k=1)
     cross = scene.node_thread[nodes[a]] != scene.node_thread[nodes[b]]
-    a, b = a[cross].astype(np.int64), b[cross].astype(np.int64)
+    return pairs_block(sim, q, nodes[a[cross]], nodes[b[cross]])
+
+
+def same_layer_block(sim, q: np.ndarray) -> sp.csr_matrix:
+    """Scaled Jacobian (free DOFs) of every pair between threads at the same position along them."""
+    n_per = sim.scene.nodes_per_thread
+    ta, tb = np.triu_indices(sim.scene.n_threads, k=1)
+    layer = np.arange(n_per)[:, None]
+    return pairs_block(sim, q, (1 + ta * n_per + layer).ravel(), (1 + tb * n_per + layer).ravel())
+
+
+def pairs_block(sim, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> sp.csr_matrix:
+    """Scaled exact Coulomb Jacobian (free DOFs) of the node pairs (a, b), as the assembler scales its rows."""
+    from gossamer_plugins.coulomb_kernels import pair_forces
+
+    scene, assembler, coulomb = sim.scene, sim.assembler, coulomb_term(sim)
+    nodes, local = np.unique(np.concatenate([a, b]), return_inverse=True)
+    la, lb = local[: a.size].astype(np.int64), local[a.size:].astype(np.int64)
     x = np.ascontiguousarray(scene.positions(q)[nodes])
-    qq = coulomb.k_e * scene.charge[nodes[a]] * scene.charge[nodes[b]]
-    _, jac, _, _ = pair_forces(x, a, b, qq, True)
-    dofs = np.concatenate([scene.node_dofs(nodes[a]), scene.node_dofs(nodes[b])], axis=1)
+    qq = coulomb.k_e * scene.charge[a] * scene.charge[b]
+    _, jac, _, _ = pair_forces(x, la, lb, qq, True)
+    dofs = np.concatenate([scene.node_dofs(a), scene.node_dofs(b)], axis=1)
     rows_global = np.repeat(dofs, 6, axis=1).ravel()
     rows, cols = assembler.free_index[rows_global], assembler.free_index[np.tile(dofs, (1, 6)).ravel()]
     values = -jac.ravel() / assembler.row_scale[rows_global]
@@ -122,7 +160,7 @@ def gmres_count(operator, rhs, precondition, rtol: float, restart: int, max_it: 
 
 
 def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newton=3, modes=False,
-                 max_it=1000, echo=print) -> list[dict]:
+                 max_it=1000, echo=print, same_layer=False, restart=None) -> list[dict]:
     """Newton systems of one step of ``dt`` from ``state``; per iteration the residual and each preconditioner's GMRES."""
     from gossamer.force_term import StepContext
 
@@ -134,7 +172,7 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
     q = q_old + dt * v_old
     q[scene.fixed] = q_old[scene.fixed]
     rtol, _, _, _ = solver.snes.getKSP().getTolerances()
-    restart = int(solver.options.get("ksp_gmres_restart", 100))
+    restart = restart or int(solver.options.get("ksp_gmres_restart", 100))
     n = assembler.n_free
     inside = (assembler.coo_rows >= 0) & (assembler.coo_cols >= 0)
     lean = inside & assembler.lean_keep if assembler.lean_keep is not None else inside
@@ -150,6 +188,8 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
             at, step, u, rtol=solver.action_rtol))
         candidates = [("lean", P)] + [(f"lean + {k} spider layers", (P + spider_block(sim, q, k)).tocsc())
                                       for k in spider_layers] + ([("full", J.tocsc())] if full else [])
+        if same_layer:
+            candidates.append(("lean + same-layer pairs", (P + same_layer_block(sim, q)).tocsc()))
         row = {"iteration": iteration, "residual": float(np.abs(residual).max()), "solves": []}
         update = None
         for label, matrix in candidates:
@@ -177,13 +217,16 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="benchmarks/hard_steps.py")
-    parser.add_argument("command", choices=("march", "layers", "step"))
+    parser.add_argument("command", choices=("march", "resume", "layers", "step"))
     parser.add_argument("scene")
-    parser.add_argument("rest", nargs="+", help="march: T_STOP FILE; layers: FILE; step: FILE DT")
+    parser.add_argument("rest", nargs="+", help="march: T_STOP FILE; resume: FILE BUDGET; layers: FILE; step: FILE DT")
     parser.add_argument("--set", action="append", default=[])
     parser.add_argument("--spider-layers", default="", help="comma-separated K values for the step command")
     parser.add_argument("--full", action="store_true", help="step: also the full LU")
     parser.add_argument("--modes", action="store_true", help="step: also the outlying eigenvalues of J P^-1")
+    parser.add_argument("--same-layer", action="store_true", help="step: also the lean LU plus every same-layer pair")
+    parser.add_argument("--restart", type=int, default=None, help="step: GMRES restart (default: the solver's)")
+    parser.add_argument("--max-it", type=int, default=1000, help="step: GMRES iterations at most")
     parser.add_argument("--newton", type=int, default=3)
     args = parser.parse_args(argv)
     sim = build(args.scene, args.set)
@@ -192,6 +235,11 @@ def main(argv=None) -> int:
         np.savez(path, **march(sim, t_stop))
         return 0
     state = dict(np.load(args.rest[0]))
+    if args.command == "resume":
+        done = resume(sim, state, float(args.rest[1]), echo=lambda _: None)
+        print(f"t {done['t_start']:.4g} -> {done['t']:.4g} s in {done['wall_s']:.0f} s: {done['steps']} steps, "
+              f"{done['rejected']} rejected, {done['newton']} Newton and {done['gmres']} GMRES iterations")
+        return 0
     if args.command == "layers":
         table = layer_crowding(sim.scene, state["q"], coulomb_term(sim).k_e)
         print(f"t = {float(state['t']):.4g} s\nlayer  closest other thread min / median (mm)  stiffness max / median (N/m)")
@@ -200,7 +248,8 @@ def main(argv=None) -> int:
                   f"  {table['stiffness_max'][j]:14.3g} / {table['stiffness_median'][j]:.3g}")
         return 0
     layers = [int(k) for k in args.spider_layers.split(",") if k]
-    step_systems(sim, state, float(args.rest[1]), layers, args.full, args.newton, args.modes)
+    step_systems(sim, state, float(args.rest[1]), layers, args.full, args.newton, args.modes, args.max_it,
+                 same_layer=args.same_layer, restart=args.restart)
     return 0
 
 

@@ -91,3 +91,37 @@ def test_step_systems_report_each_newton_iteration(marched):
     first = {s["preconditioner"]: s for s in rows[0]["solves"]}
     assert first[labels[1]]["gmres"] <= min(first["lean"]["gmres"], first["full"]["gmres"])
     assert first[labels[1]]["factor_entries"] > first["full"]["factor_entries"] > first["lean"]["factor_entries"]
+
+
+def test_resume_marches_on_from_the_saved_state(marched):
+    from benchmarks.hard_steps import resume
+
+    sim, state = marched
+    done = resume(sim, state, 0.5, echo=lambda _: None)
+    assert done["t_start"] == float(state["t"]) and done["t"] > done["t_start"]
+    assert done["steps"] >= 1 and done["newton"] >= done["steps"]
+    # The state carried over: the spider moved by no more than its speed allows over the time marched.
+    moved = np.linalg.norm(sim.integrator.q[:3] - state["q"][:3])
+    speed = max(np.linalg.norm(state["v"][:3]), np.linalg.norm(sim.integrator.v[:3]))
+    assert moved <= 2.0 * speed * (done["t"] - done["t_start"]) + 1e-12
+
+
+def test_same_layer_block_is_the_spider_block_restricted_to_one_height(marched):
+    from benchmarks.hard_steps import same_layer_block
+
+    sim, state = marched
+    scene, assembler = sim.scene, sim.assembler
+    q = state["q"]
+    # With one layer, "every pair between threads among the first layer" is that layer's pairs.
+    first = spider_block(sim, q, 1)
+    layer_dofs = assembler.free_index[scene.node_dofs(1 + scene.nodes_per_thread * np.arange(scene.n_threads))]
+    same = same_layer_block(sim, q)
+    rows = layer_dofs.ravel()[layer_dofs.ravel() >= 0]
+    assert abs(same[rows][:, rows] - first[rows][:, rows]).max() == 0.0
+    assert first.nnz > 0
+    # And every entry of the same-layer block couples two nodes at one height.
+    along = np.full(assembler.n_free, -1)
+    position = np.flatnonzero(assembler.free < 3 * scene.n_nodes)
+    along[position] = (assembler.free[position] // 3 - 1) % scene.nodes_per_thread
+    coo = same.tocoo()
+    assert np.all(along[coo.row] == along[coo.col])
