@@ -10,17 +10,18 @@ marches on from a saved state for a wall budget (s), with its own settings,
 starting at the rule's dt_initial (``--set time.dt_initial=...``). ``layers``
 prints, for each position along the threads, the closest node of another
 thread and the repulsion's stiffness sum_k k_e q_i q_k / r_ik^3 (N/m) over the
-other threads' nodes: where it exceeds drag/dt, the lean preconditioner,
-which holds no coupling between threads, misses the step's dominant term.
+other threads' nodes: where it exceeds mass/dt^2 + drag/dt, the lean
+preconditioner, which holds no coupling between threads, misses the step's
+dominant term.
 ``step`` takes one backward-Euler step of ``dt`` from the saved state and, for
 each Newton iteration, solves the Newton system with scipy's GMRES (the
 solver's rtol and restart) on several preconditioners: the lean LU, the lean
 LU plus every pair between threads among the first K layers (the spider's
 crowded neighbourhood), with ``--full`` the solver's full LU and with
 ``--same-layer`` the lean LU plus every pair between threads at the same
-height. It prints
-the iterations and the true relative residual each needed, and, with
-``--modes``, the largest eigenvalues of J P^-1 - 1 (Arnoldi). The Newton
+height. It prints the fastest node's move in dt, each Newton iteration's
+largest residual entries, the iterations and the true relative residual
+each preconditioner needed, and, with ``--modes``, the largest eigenvalues of J P^-1 - 1 (Arnoldi). The Newton
 update taken is the lean one's. Diagnostics only: nothing here is on the
 solver's path.
 """
@@ -145,6 +146,22 @@ def pairs_block(sim, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> sp.csr_matr
     return sp.coo_matrix((values[keep], (rows[keep], cols[keep])), shape=(n, n)).tocsr()
 
 
+def dof_label(scene, dof: int) -> str:
+    """'node 1900 (thread 18, layer 99) z' or 'twist of edge 1899 (thread 18, layer 99)'."""
+    if dof < 3 * scene.n_nodes:
+        node = dof // 3
+        where = "spider" if node == 0 else f"thread {scene.node_thread[node]}, layer {(node - 1) % scene.nodes_per_thread}"
+        return f"node {node} ({where}) {'xyz'[dof % 3]}"
+    edge = dof - 3 * scene.n_nodes
+    return f"twist of edge {edge} (thread {scene.edge_thread[edge]}, layer {edge % scene.nodes_per_thread})"
+
+
+def largest(scene, assembler, values: np.ndarray, count: int = 3) -> str:
+    """The ``count`` largest entries of a free-DOF vector, labelled."""
+    top = np.argsort(-np.abs(values))[:count]
+    return ", ".join(f"{dof_label(scene, int(assembler.free[i]))} {values[i]:.3g}" for i in top)
+
+
 def gmres_count(operator, rhs, precondition, rtol: float, restart: int, max_it: int) -> tuple[int, float, np.ndarray]:
     """scipy GMRES on operator x = rhs with right-hand preconditioner solve; (iterations, true rel. residual, x)."""
     count = [0]
@@ -177,6 +194,10 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
     inside = (assembler.coo_rows >= 0) & (assembler.coo_cols >= 0)
     lean = inside & assembler.lean_keep if assembler.lean_keep is not None else inside
     rows = []
+    speed = np.linalg.norm(v_old[: 3 * scene.n_nodes].reshape(-1, 3), axis=1)
+    fastest = int(np.argmax(speed))
+    echo(f"fastest node {fastest} at {speed[fastest]:.3g} m/s: {speed[fastest] * dt * 1e3:.3g} mm in dt, "
+         f"edges {scene.case['threads']['length'] / scene.nodes_per_thread * 1e3:.3g} mm long")
     for iteration in range(newton):
         residual, values = assembler.residual_and_jacobian(q, step)
         J = sp.coo_matrix((values[inside], (assembler.coo_rows[inside], assembler.coo_cols[inside])),
@@ -205,7 +226,7 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
                                              return_eigenvectors=False)
             row["solves"].append(solve)
             update = x if update is None else update
-        echo(f"newton {iteration}: |R| = {row['residual']:.3g}; " + "; ".join(
+        echo(f"newton {iteration}: |R| = {row['residual']:.3g} (largest: {largest(scene, assembler, residual)}); " + "; ".join(
             f"{s['preconditioner']}: {s['gmres']} GMRES (rel. residual {s['relative_residual']:.1e}, "
             f"{s['factor_entries']:,} LU entries)" + (f", outliers of J P^-1 - 1 {np.round(np.sort_complex(s['outliers']), 2)}"
                                                        if modes else "") for s in row["solves"]))

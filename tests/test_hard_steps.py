@@ -125,3 +125,14 @@ def test_same_layer_block_is_the_spider_block_restricted_to_one_height(marched):
     along[position] = (assembler.free[position] // 3 - 1) % scene.nodes_per_thread
     coo = same.tocoo()
     assert np.all(along[coo.row] == along[coo.col])
+
+
+def test_dof_labels_name_node_thread_layer_and_twist(marched):
+    from benchmarks.hard_steps import dof_label
+
+    scene = marched[0].scene
+    tip = scene.nodes_per_thread                        # thread 0's last node
+    assert dof_label(scene, 3 * tip + 2) == f"node {tip} (thread 0, layer {scene.nodes_per_thread - 1}) z"
+    assert dof_label(scene, 1) == "node 0 (spider) y"
+    edge = scene.nodes_per_thread + 3                   # thread 1's fourth edge
+    assert dof_label(scene, 3 * scene.n_nodes + edge) == f"twist of edge {edge} (thread 1, layer 3)"
