@@ -77,8 +77,10 @@ def resume(sim, state: dict, budget: float, echo=print) -> dict:
         done["rejected"] += len(rejected)
         done["newton"] += record.iterations + sum(r.iterations for r in rejected)
         done["gmres"] += record.linear_iterations + sum(r.linear_iterations for r in rejected)
+        speed = np.linalg.norm(integ.v[: 3 * sim.scene.n_nodes].reshape(-1, 3), axis=1).max()
         echo(f"t={integ.t:.4g} s dt={record.dt:.3g} s newton={record.iterations} "
-             f"gmres={record.linear_iterations} rejected={len(rejected)} wall={time.perf_counter() - t0:.1f} s")
+             f"gmres={record.linear_iterations} rejected={len(rejected)} fastest node {speed:.3g} m/s "
+             f"wall={time.perf_counter() - t0:.1f} s")
     done.update(t=integ.t, wall_s=time.perf_counter() - t0)
     return done
 
@@ -249,6 +251,7 @@ def main(argv=None) -> int:
     parser.add_argument("--restart", type=int, default=None, help="step: GMRES restart (default: the solver's)")
     parser.add_argument("--max-it", type=int, default=1000, help="step: GMRES iterations at most")
     parser.add_argument("--newton", type=int, default=3)
+    parser.add_argument("--verbose", action="store_true", help="resume: one line per step")
     args = parser.parse_args(argv)
     sim = build(args.scene, args.set)
     if args.command == "march":
@@ -257,7 +260,7 @@ def main(argv=None) -> int:
         return 0
     state = dict(np.load(args.rest[0]))
     if args.command == "resume":
-        done = resume(sim, state, float(args.rest[1]), echo=lambda _: None)
+        done = resume(sim, state, float(args.rest[1]), echo=print if args.verbose else (lambda _: None))
         print(f"t {done['t_start']:.4g} -> {done['t']:.4g} s in {done['wall_s']:.0f} s: {done['steps']} steps, "
               f"{done['rejected']} rejected, {done['newton']} Newton and {done['gmres']} GMRES iterations")
         return 0

@@ -97,7 +97,9 @@ def test_resume_marches_on_from_the_saved_state(marched):
     from benchmarks.hard_steps import resume
 
     sim, state = marched
-    done = resume(sim, state, 0.5, echo=lambda _: None)
+    lines = []
+    done = resume(sim, state, 0.5, echo=lines.append)
+    assert len(lines) == done["steps"] and all("fastest node" in line for line in lines)
     assert done["t_start"] == float(state["t"]) and done["t"] > done["t_start"]
     assert done["steps"] >= 1 and done["newton"] >= done["steps"]
     # The state carried over: the spider moved by no more than its speed allows over the time marched.
