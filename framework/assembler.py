@@ -206,6 +206,26 @@ class Assembler:
                     total += np.bincount(block.flat, weights=np.ravel(action), minlength=self.scene.ndof)
         return -total[self.free] / self.row_scale[self.free]
 
+    @property
+    def action_symmetric(self) -> bool:
+        """Whether every matrix-free part is symmetric in the unscaled DOFs (``ForceTerm.action_symmetric``)."""
+        return all(t.action_symmetric for t in self.action_terms)
+
+    def jacobian_action_transpose(self, q: np.ndarray, step: StepContext, x: np.ndarray,
+                                  rtol: float = 0.0) -> np.ndarray:
+        """The transpose of :meth:`jacobian_action` applied to ``x``, for symmetric matrix-free parts.
+
+        The scaled part is -D^-1 K with K symmetric and D the row scales, so its
+        transpose is -K D^-1 = D (-D^-1 K) D^-1.
+        """
+        if not self.action_symmetric:
+            names = [t.name for t in self.action_terms if not t.action_symmetric]
+            raise PluginError(f"force terms {names} do not declare a symmetric matrix-free Jacobian "
+                              f"(action_symmetric), so its transpose is unknown. Fix: use a solver that needs no "
+                              f"transpose (the default newtonls), or set action_symmetric where dF/dq is symmetric")
+        scale = self.row_scale[self.free]
+        return scale * self.jacobian_action(q, step, x / scale, rtol=rtol)
+
     def raise_non_finite(self, q: np.ndarray, step: StepContext):
         """Name the term that produced NaN or Inf, and where."""
         if not np.all(np.isfinite(q)):

@@ -51,6 +51,9 @@ class ForceTerm:
     has_jacobian: ClassVar[bool] = True
     # Terms whose Jacobian is partly applied matrix-free (see jacobian_action).
     has_action: ClassVar[bool] = False
+    # Whether that matrix-free part is symmetric (a potential's Hessian): then the solver
+    # can apply the operator's transpose, which some PETSc solvers need (newtontr).
+    action_symmetric: ClassVar[bool] = False
     # Terms that the scene selects by themselves; others only via [plugins] extra.
     automatic: ClassVar[bool] = True
 

@@ -372,6 +372,13 @@ class JacobianOperator:
         action = s.assembler.jacobian_action(self.q, s.step, x.getArray(readonly=True), rtol=s.action_rtol)
         y.setArray(y.getArray(readonly=True) + action)
 
+    def multTranspose(self, mat, x, y):
+        """J^T du, for solvers that need it (newtontr): the COO part's transpose plus the symmetric action's."""
+        s = self.solver
+        s.J.multTranspose(x, y)
+        action = s.assembler.jacobian_action_transpose(self.q, s.step, x.getArray(readonly=True), rtol=s.action_rtol)
+        y.setArray(y.getArray(readonly=True) + action)
+
 
 def factor_flops(pattern: sp.csr_matrix, order: np.ndarray) -> float:
     """Multiply-adds of an LU factorisation without pivoting of ``pattern`` in ``order``.

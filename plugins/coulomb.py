@@ -104,6 +104,7 @@ class Coulomb(ForceTerm):
     """
 
     name = "coulomb"
+    action_symmetric = True  # the far pairs' Jacobian is the Hessian of the Coulomb energy
     description = "Coulomb repulsion k_e q_i q_k r/|r|^3 between charged nodes"
     order = 40
     options = {
