@@ -152,7 +152,8 @@ def dof_label(scene, dof: int) -> str:
     """'node 1900 (thread 18, layer 99) z' or 'twist of edge 1899 (thread 18, layer 99)'."""
     if dof < 3 * scene.n_nodes:
         node = dof // 3
-        where = "spider" if node == 0 else f"thread {scene.node_thread[node]}, layer {(node - 1) % scene.nodes_per_thread}"
+        layer = (node - 1) % scene.nodes_per_thread
+        where = "spider" if node == 0 else f"thread {scene.node_thread[node]}, layer {layer}"
         return f"node {node} ({where}) {'xyz'[dof % 3]}"
     edge = dof - 3 * scene.n_nodes
     return f"twist of edge {edge} (thread {scene.edge_thread[edge]}, layer {edge % scene.nodes_per_thread})"
@@ -180,7 +181,7 @@ def gmres_count(operator, rhs, precondition, rtol: float, restart: int, max_it: 
 
 def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newton=3, modes=False,
                  max_it=1000, echo=print, same_layer=False, restart=None) -> list[dict]:
-    """Newton systems of one step of ``dt`` from ``state``; per iteration the residual and each preconditioner's GMRES."""
+    """Newton systems of one step of ``dt`` from ``state``: per iteration the residual and each preconditioner's GMRES."""
     from gossamer.force_term import StepContext
 
     scene, assembler, solver = sim.scene, sim.assembler, sim.solver
@@ -214,7 +215,7 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
         if same_layer:
             candidates.append(("lean + same-layer pairs", (P + same_layer_block(sim, q)).tocsc()))
         row = {"iteration": iteration, "residual": float(np.abs(residual).max()), "solves": []}
-        update = None
+        updates = []
         for label, matrix in candidates:
             t0 = time.perf_counter()
             lu = sla.splu(matrix, permc_spec="COLAMD")
@@ -224,18 +225,24 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
                      "factor_entries": int(lu.L.nnz + lu.U.nnz), "factor_s": round(factor_s, 3)}
             if modes:
                 shifted = sla.LinearOperator((n, n), matvec=lambda y, lu=lu: operator @ lu.solve(y) - y)
-                solve["outliers"] = sla.eigs(shifted, k=6, which="LM", tol=1e-3, maxiter=300,
-                                             return_eigenvectors=False)
+                solve["outliers"] = np.sort_complex(sla.eigs(shifted, k=6, which="LM", tol=1e-3, maxiter=300,
+                                                             return_eigenvectors=False))
             row["solves"].append(solve)
-            update = x if update is None else update
-        echo(f"newton {iteration}: |R| = {row['residual']:.3g} (largest: {largest(scene, assembler, residual)}); " + "; ".join(
-            f"{s['preconditioner']}: {s['gmres']} GMRES (rel. residual {s['relative_residual']:.1e}, "
-            f"{s['factor_entries']:,} LU entries)" + (f", outliers of J P^-1 - 1 {np.round(np.sort_complex(s['outliers']), 2)}"
-                                                       if modes else "") for s in row["solves"]))
+            updates.append(x)
+        echo(f"newton {iteration}: |R| = {row['residual']:.3g} (largest: {largest(scene, assembler, residual)}); "
+             + "; ".join(describe(solve) for solve in row["solves"]))
         rows.append(row)
         q = q.copy()
-        q[assembler.free] += update
+        q[assembler.free] += updates[0]                     # the lean LU's solution
     return rows
+
+
+def describe(solve: dict) -> str:
+    text = (f"{solve['preconditioner']}: {solve['gmres']} GMRES (rel. residual {solve['relative_residual']:.1e}, "
+            f"{solve['factor_entries']:,} LU entries)")
+    if "outliers" in solve:
+        text += f", outliers of J P^-1 - 1 {np.round(solve['outliers'], 2)}"
+    return text
 
 
 def main(argv=None) -> int:
@@ -266,7 +273,8 @@ def main(argv=None) -> int:
         return 0
     if args.command == "layers":
         table = layer_crowding(sim.scene, state["q"], coulomb_term(sim).k_e)
-        print(f"t = {float(state['t']):.4g} s\nlayer  closest other thread min / median (mm)  stiffness max / median (N/m)")
+        print(f"t = {float(state['t']):.4g} s")
+        print("layer  closest other thread min / median (mm)  stiffness max / median (N/m)")
         for j in range(sim.scene.nodes_per_thread):
             print(f"{j:5d}  {1e3 * table['nearest_min'][j]:10.3f} / {1e3 * table['nearest_median'][j]:.3f}"
                   f"  {table['stiffness_max'][j]:14.3g} / {table['stiffness_median'][j]:.3g}")
