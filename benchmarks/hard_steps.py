@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/hard_steps.py march S100u 4e-4 s100u.npz [--set KEY=VALUE ...]
     .venv/bin/python benchmarks/hard_steps.py layers S100u s100u.npz
     .venv/bin/python benchmarks/hard_steps.py step S100u s100u.npz 1e-4 [--spider-layers 1,2,4] [--full]
-    .venv/bin/python benchmarks/hard_steps.py resume S100u s100u.npz 90 [--set KEY=VALUE ...]
+    .venv/bin/python benchmarks/hard_steps.py resume S100u s100u.npz 90 [--verbose] [--save FILE] [--set ...]
 
 ``march`` advances a benchmark scene to a time and saves (t, q, v); ``resume``
 marches on from a saved state for a wall budget (s), with its own settings,
@@ -259,6 +259,7 @@ def main(argv=None) -> int:
     parser.add_argument("--max-it", type=int, default=1000, help="step: GMRES iterations at most")
     parser.add_argument("--newton", type=int, default=3)
     parser.add_argument("--verbose", action="store_true", help="resume: one line per step")
+    parser.add_argument("--save", default=None, help="resume: save the state reached to this file")
     args = parser.parse_args(argv)
     sim = build(args.scene, args.set)
     if args.command == "march":
@@ -270,6 +271,9 @@ def main(argv=None) -> int:
         done = resume(sim, state, float(args.rest[1]), echo=print if args.verbose else (lambda _: None))
         print(f"t {done['t_start']:.4g} -> {done['t']:.4g} s in {done['wall_s']:.0f} s: {done['steps']} steps, "
               f"{done['rejected']} rejected, {done['newton']} Newton and {done['gmres']} GMRES iterations")
+        if args.save:
+            integ = sim.integrator
+            np.savez(args.save, t=np.array(integ.t), q=integ.q, v=integ.v)
         return 0
     if args.command == "layers":
         table = layer_crowding(sim.scene, state["q"], coulomb_term(sim).k_e)

@@ -93,6 +93,17 @@ def test_step_systems_report_each_newton_iteration(marched):
     assert first[labels[1]]["factor_entries"] > first["full"]["factor_entries"] > first["lean"]["factor_entries"]
 
 
+def test_resume_command_saves_the_state_reached(tmp_path, marched):
+    from benchmarks.hard_steps import main
+
+    sim, state = marched
+    start, end = tmp_path / "start.npz", tmp_path / "end.npz"
+    np.savez(start, **state)
+    assert main(["resume", "n2u", str(start), "0.2", "--save", str(end)]) == 0
+    saved = np.load(end)
+    assert float(saved["t"]) > float(state["t"]) and saved["q"].shape == state["q"].shape
+
+
 def test_resume_marches_on_from_the_saved_state(marched):
     from benchmarks.hard_steps import resume
 
