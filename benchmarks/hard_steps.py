@@ -54,25 +54,13 @@ def build(scene_name: str, extra: list[str]):
     return Simulation(scene_case(scene_name, 1.0, extra), None, echo=False)
 
 
-def march(sim, t_stop: float, echo=print) -> dict:
-    """Advance the simulation's integrator to ``t_stop``; (t, q, v) as a dict of arrays."""
+def advance(sim, t_stop: float, budget: float = np.inf, echo=print) -> dict:
+    """Step the integrator to ``t_stop`` or past ``budget`` wall seconds; what was done, and the t reached."""
     integ = sim.integrator
-    t0 = time.perf_counter()
-    while integ.t < t_stop * (1.0 - 1e-12):
-        record, rejected = integ.advance(t_stop - integ.t)
-        echo(f"t={integ.t:.4g} s dt={record.dt:.3g} s newton={record.iterations} "
-             f"gmres={record.linear_iterations} rejected={len(rejected)} wall={time.perf_counter() - t0:.1f} s")
-    return {"t": np.array(integ.t), "q": integ.q.copy(), "v": integ.v.copy()}
-
-
-def resume(sim, state: dict, budget: float, echo=print) -> dict:
-    """March on from ``state`` for ``budget`` wall seconds; steps, rejections and iterations done, and t reached."""
-    integ = sim.integrator
-    integ.t, integ.q, integ.v = float(state["t"]), state["q"].copy(), state["v"].copy()
     done = {"t_start": integ.t, "steps": 0, "rejected": 0, "newton": 0, "gmres": 0}
     t0 = time.perf_counter()
-    while time.perf_counter() - t0 < budget and integ.t < 1.0:
-        record, rejected = integ.advance(1.0 - integ.t)
+    while integ.t < t_stop * (1.0 - 1e-12) and time.perf_counter() - t0 < budget:
+        record, rejected = integ.advance(t_stop - integ.t)
         done["steps"] += 1
         done["rejected"] += len(rejected)
         done["newton"] += record.iterations + sum(r.iterations for r in rejected)
@@ -83,6 +71,24 @@ def resume(sim, state: dict, budget: float, echo=print) -> dict:
              f"wall={time.perf_counter() - t0:.1f} s")
     done.update(t=integ.t, wall_s=time.perf_counter() - t0)
     return done
+
+
+def state_of(integ) -> dict:
+    """(t, q, v) of an integrator, as saved by ``march`` and ``resume --save``."""
+    return {"t": np.array(integ.t), "q": integ.q.copy(), "v": integ.v.copy()}
+
+
+def march(sim, t_stop: float, echo=print) -> dict:
+    """Advance the simulation's integrator from rest to ``t_stop``; (t, q, v) as a dict of arrays."""
+    advance(sim, t_stop, echo=echo)
+    return state_of(sim.integrator)
+
+
+def resume(sim, state: dict, budget: float, echo=print) -> dict:
+    """March on from ``state`` for ``budget`` wall seconds; steps, rejections and iterations done, and t reached."""
+    integ = sim.integrator
+    integ.t, integ.q, integ.v = float(state["t"]), state["q"].copy(), state["v"].copy()
+    return advance(sim, sim.case["time"]["t_end"], budget, echo)
 
 
 def coulomb_term(sim):
@@ -194,8 +200,6 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
     rtol, _, _, _ = solver.snes.getKSP().getTolerances()
     restart = restart or int(solver.options.get("ksp_gmres_restart", 100))
     n = assembler.n_free
-    inside = (assembler.coo_rows >= 0) & (assembler.coo_cols >= 0)
-    lean = inside & assembler.lean_keep if assembler.lean_keep is not None else inside
     rows = []
     speed = np.linalg.norm(v_old[: 3 * scene.n_nodes].reshape(-1, 3), axis=1)
     fastest = int(np.argmax(speed))
@@ -203,10 +207,8 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
          f"edges {scene.case['threads']['length'] / scene.nodes_per_thread * 1e3:.3g} mm long")
     for iteration in range(newton):
         residual, values = assembler.residual_and_jacobian(q, step)
-        J = sp.coo_matrix((values[inside], (assembler.coo_rows[inside], assembler.coo_cols[inside])),
-                          shape=(n, n)).tocsr()
-        P = sp.coo_matrix((values[lean], (assembler.coo_rows[lean], assembler.coo_cols[lean])),
-                          shape=(n, n)).tocsc()
+        J = assembler.jacobian_matrix(values)
+        P = assembler.jacobian_matrix(values, lean=True).tocsc()
         at = q.copy()
         operator = sla.LinearOperator((n, n), matvec=lambda u, at=at: J @ u + assembler.jacobian_action(
             at, step, u, rtol=solver.action_rtol))
@@ -272,8 +274,7 @@ def main(argv=None) -> int:
         print(f"t {done['t_start']:.4g} -> {done['t']:.4g} s in {done['wall_s']:.0f} s: {done['steps']} steps, "
               f"{done['rejected']} rejected, {done['newton']} Newton and {done['gmres']} GMRES iterations")
         if args.save:
-            integ = sim.integrator
-            np.savez(args.save, t=np.array(integ.t), q=integ.q, v=integ.v)
+            np.savez(args.save, **state_of(sim.integrator))
         return 0
     if args.command == "layers":
         table = layer_crowding(sim.scene, state["q"], coulomb_term(sim).k_e)

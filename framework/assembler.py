@@ -241,8 +241,13 @@ class Assembler:
                         f"coincident nodes or reduce dt_max")
         raise RunFailure(f"non-finite residual at t={step.t_new:.6g} s")
 
-    def jacobian_matrix(self, values: np.ndarray) -> sp.csr_matrix:
-        """The scaled Jacobian as a scipy CSR matrix (duplicates summed), for tests and checks."""
+    def jacobian_matrix(self, values: np.ndarray, lean: bool = False) -> sp.csr_matrix:
+        """The scaled Jacobian's COO part as a scipy CSR matrix (duplicates summed), for tests and checks.
+
+        With ``lean``, only the lean preconditioner's share (``lean_keep``; all of it when that is None).
+        """
         keep = (self.coo_rows >= 0) & (self.coo_cols >= 0)
+        if lean and self.lean_keep is not None:
+            keep &= self.lean_keep
         return sp.coo_matrix((values[keep], (self.coo_rows[keep], self.coo_cols[keep])),
                              shape=(self.n_free, self.n_free)).tocsr()

@@ -367,17 +367,17 @@ class JacobianOperator:
         self.q = self.solver.assembler.full_state(displacement, self.solver.q_old)
 
     def mult(self, mat, x, y):
-        s = self.solver
-        s.J.mult(x, y)
-        action = s.assembler.jacobian_action(self.q, s.step, x.getArray(readonly=True), rtol=s.action_rtol)
-        y.setArray(y.getArray(readonly=True) + action)
+        self.apply(self.solver.J.mult, self.solver.assembler.jacobian_action, x, y)
 
     def multTranspose(self, mat, x, y):
         """J^T du, for solvers that need it (newtontr): the COO part's transpose plus the symmetric action's."""
+        self.apply(self.solver.J.multTranspose, self.solver.assembler.jacobian_action_transpose, x, y)
+
+    def apply(self, sparse_product, action, x, y):
+        """y = (COO part's product) x + the matrix-free action on x, at the linearisation point."""
         s = self.solver
-        s.J.multTranspose(x, y)
-        action = s.assembler.jacobian_action_transpose(self.q, s.step, x.getArray(readonly=True), rtol=s.action_rtol)
-        y.setArray(y.getArray(readonly=True) + action)
+        sparse_product(x, y)
+        y.setArray(y.getArray(readonly=True) + action(self.q, s.step, x.getArray(readonly=True), rtol=s.action_rtol))
 
 
 def factor_flops(pattern: sp.csr_matrix, order: np.ndarray) -> float:
