@@ -189,14 +189,14 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
                  max_it=1000, echo=print, same_layer=False, restart=None) -> list[dict]:
     """Newton systems of one step of ``dt`` from ``state``: per iteration the residual and each preconditioner's GMRES."""
     from gossamer.force_term import StepContext
+    from gossamer.stepping import predicted_state
 
     scene, assembler, solver = sim.scene, sim.assembler, sim.solver
     q_old, v_old = state["q"], state["v"]
     step = StepContext(t_old=float(state["t"]), dt=dt, q_old=q_old, v_old=v_old)
     for term in sim.terms:
         term.begin_step(q_old, step)
-    q = q_old + dt * v_old
-    q[scene.fixed] = q_old[scene.fixed]
+    q = predicted_state(scene, q_old, v_old, dt, sim.case["solver"]["predictor"])
     rtol, _, _, _ = solver.snes.getKSP().getTolerances()
     restart = restart or int(solver.options.get("ksp_gmres_restart", 100))
     n = assembler.n_free

@@ -62,6 +62,31 @@ class NewtonController:
 CONTROLLERS = {"paper": PaperController, "newton": NewtonController}
 
 
+def predicted_state(scene, q_old: np.ndarray, v_old: np.ndarray, dt: float, predictor: str) -> np.ndarray:
+    """Newton's first guess for a step of ``dt`` (s); fixed DOFs keep their old values.
+
+    - ``velocity``: q_old + dt v_old;
+    - ``previous``: q_old;
+    - ``edge_lengths``: q_old + dt v_old with every edge put back to its old
+      length along its predicted direction, node by node from the spider
+      out. A straight-line guess stretches each edge that turns by an angle
+      a by a factor 1/cos(a); rebuilt, a whipping tip starts Newton with its
+      old axial force instead of a spurious one.
+    """
+    guess = q_old.copy() if predictor == "previous" else q_old + dt * v_old
+    if predictor == "edge_lengths":
+        n_t, n_per = scene.n_threads, scene.nodes_per_thread
+        x_old, x_new = scene.positions(q_old), scene.positions(guess)
+        tail, head = scene.edge_nodes[:, 0], scene.edge_nodes[:, 1]
+        edge = x_new[head] - x_new[tail]
+        old_length = np.linalg.norm(x_old[head] - x_old[tail], axis=1)
+        edge *= (old_length / np.linalg.norm(edge, axis=1))[:, None]
+        along = np.cumsum(edge.reshape(n_t, n_per, 3), axis=1).reshape(-1, 3)
+        x_new[1:] = x_new[0] + along  # nodes 1.. in thread order, each thread from the spider (node 0)
+    guess[scene.fixed] = q_old[scene.fixed]
+    return guess
+
+
 @dataclass
 class StepRecord:
     """One attempted step."""
@@ -98,8 +123,7 @@ class Integrator:
         step = self.context(dt)
         for term in self.terms:
             term.begin_step(self.q, step)
-        guess = self.q + dt * self.v if self.predictor == "velocity" else self.q.copy()
-        guess[self.scene.fixed] = self.q[self.scene.fixed]
+        guess = predicted_state(self.scene, self.q, self.v, dt, self.predictor)
         q_new, result = self.solver.solve(guess, step)
         record = StepRecord(self.t + dt, dt, result.converged, result.iterations,
                             result.linear_iterations, result.reason, result.residual, result.fallback)

@@ -10,7 +10,8 @@ import loads
 from gossamer import case_from_dict
 from gossamer.plugins import plugin_manager
 from gossamer.simulation import Simulation
-from gossamer.stepping import NewtonController, PaperController
+from gossamer import build_scene
+from gossamer.stepping import NewtonController, PaperController, predicted_state
 
 MANAGER = plugin_manager(extra_plugins=[loads])
 
@@ -95,3 +96,59 @@ def test_steps_end_exactly_at_t_end_and_dt_reaches_the_cap(tmp_path):
     assert summary["dt_max_used"] == pytest.approx(0.1)
     rows = history(tmp_path / "history.csv")
     assert np.all(np.diff([r["t"] for r in rows]) > 0)
+
+
+def predictor_scene(fixed_nodes=()):
+    raw = {"threads": {"count": 3, "nodes": 6, "length": 0.05, "spacing": 5e-3}, "air": {},
+           "constraints": {"fixed_nodes": list(fixed_nodes)}}
+    return build_scene(case_from_dict(raw))
+
+
+def moving_state(scene, seed=3):
+    rng = np.random.default_rng(seed)
+    q_old = scene.q0 + 1e-3 * rng.standard_normal(scene.ndof)
+    v_old = 0.5 * rng.standard_normal(scene.ndof)
+    return q_old, v_old
+
+
+def edge_lengths_of(scene, q):
+    x = scene.positions(q)
+    return np.linalg.norm(x[scene.edge_nodes[:, 1]] - x[scene.edge_nodes[:, 0]], axis=1)
+
+
+def test_velocity_and_previous_predictors_keep_their_definitions():
+    scene = predictor_scene(fixed_nodes=[0])
+    q_old, v_old = moving_state(scene)
+    dt = 1e-2
+    expected = q_old + dt * v_old
+    expected[scene.fixed] = q_old[scene.fixed]
+    assert np.array_equal(predicted_state(scene, q_old, v_old, dt, "velocity"), expected)
+    assert np.array_equal(predicted_state(scene, q_old, v_old, dt, "previous"), q_old)
+
+
+def test_edge_lengths_predictor_restores_every_edge_along_its_predicted_direction():
+    scene = predictor_scene()
+    q_old, v_old = moving_state(scene)
+    dt = 1e-2  # moves of ~5 mm against edges of ~8 mm: straight-line guesses stretch the edges by tens of percent
+    straight = predicted_state(scene, q_old, v_old, dt, "velocity")
+    guess = predicted_state(scene, q_old, v_old, dt, "edge_lengths")
+    old = edge_lengths_of(scene, q_old)
+    assert np.max(np.abs(edge_lengths_of(scene, straight) / old - 1.0)) > 0.1
+    np.testing.assert_allclose(edge_lengths_of(scene, guess), old, rtol=1e-12)
+
+    def directions(q):
+        x = scene.positions(q)
+        edge = x[scene.edge_nodes[:, 1]] - x[scene.edge_nodes[:, 0]]
+        return edge / np.linalg.norm(edge, axis=1)[:, None]
+
+    np.testing.assert_allclose(directions(guess), directions(straight), atol=1e-12)
+    np.testing.assert_array_equal(scene.positions(guess)[0], scene.positions(straight)[0])  # the spider moves as before
+    np.testing.assert_array_equal(scene.thetas(guess), scene.thetas(straight))  # twists too
+
+
+def test_edge_lengths_predictor_holds_fixed_nodes():
+    scene = predictor_scene(fixed_nodes=[0, 6])
+    q_old, v_old = moving_state(scene)
+    guess = predicted_state(scene, q_old, v_old, 1e-2, "edge_lengths")
+    np.testing.assert_array_equal(guess[scene.fixed], q_old[scene.fixed])
+    np.testing.assert_array_equal(scene.positions(guess)[[0, 6]], scene.positions(q_old)[[0, 6]])
