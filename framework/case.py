@@ -118,6 +118,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "reference_force": Key("float", 0.0, "N", "force scale of the residual; 0: weight of the free mass", non_negative),
         "stol": Key("float", 1.0e-12, "-", "update tolerance relative to the thread length", positive),
         "max_iterations": Key("int", 25, "-", "Newton iterations before a step is rejected", at_least(1)),
+        "divergence_factor": Key("float", 0.0, "-", "reject a step as soon as a Newton iteration after the second "
+                                 "multiplies the residual's max-norm by more than this (0: never)", non_negative),
         "preconditioner": Key("str", "lean", "-", "Newton-Krylov only: lean leaves the near pairs between "
                               "threads out of the LU (the operator keeps them); full keeps them", None, ("lean", "full")),
         "fallback": Key("bool", True, "-", "lean: solve a run's first step on the full LU and go on with it where "

@@ -117,6 +117,8 @@ class NewtonSolver:
         self.ftol = solver_config["ftol"]
         self.stol = solver_config["stol"] * assembler.scene.reference_length
         self.max_iterations = solver_config["max_iterations"]
+        self.divergence_factor = solver_config["divergence_factor"]
+        self.previous_residual = np.inf
         self.step = None
         self.q_old = None
         self.last_residual = np.inf
@@ -309,6 +311,10 @@ class NewtonSolver:
                 return Reason.CONVERGED_SNORM_RELATIVE
         if it >= self.max_iterations:
             return Reason.DIVERGED_MAX_IT
+        growth = residual / self.previous_residual if it > 0 else 1.0
+        self.previous_residual = residual
+        if it >= 2 and self.divergence_factor and growth > self.divergence_factor:
+            return Reason.DIVERGED_DTOL  # left Newton's basin: a smaller dt is cheaper than more iterations
         return Reason.ITERATING
 
     def solve(self, guess: np.ndarray, step) -> tuple[np.ndarray, SolveResult]:

@@ -1,4 +1,4 @@
-"""Test-only force terms: a constant point load or moment, and a term that makes Newton fail."""
+"""Test-only force terms: a constant point load or moment, and terms that make Newton fail."""
 
 import numpy as np
 
@@ -60,7 +60,35 @@ class FailingForce(ForceTerm):
         return [(value, np.zeros((1, 3, 3)) if jacobian else None)]
 
 
+class UnderstatedSpring(ForceTerm):
+    """A stiff spring (N/m) on the spider's z that reports 1/``understate`` of its stiffness.
+
+    Newton's update then overshoots by that factor: the error, and the
+    residual, grow about (understate - 1) times per iteration.
+    """
+
+    name = "understated_spring"
+    description = "a spring whose Jacobian understates it, so Newton's residual grows (tests)"
+    automatic = False
+    options = {
+        "stiffness": Key("float", 1e6, "N/m", "spring stiffness"),
+        "offset": Key("float", 1e-6, "m", "rest height above the spider's start"),
+        "understate": Key("float", 20.0, "-", "true stiffness / reported stiffness"),
+    }
+
+    def stencils(self):
+        return [self.scene.node_dofs([0])[:, 2:]]
+
+    def evaluate(self, q, step, jacobian=True):
+        c = self.config
+        rest = self.scene.positions(self.scene.q0)[0, 2] + c["offset"]
+        force = np.array([[-c["stiffness"] * (self.scene.positions(q)[0, 2] - rest)]])
+        stiffness = np.full((1, 1, 1), -c["stiffness"] / c["understate"])
+        return [(force, stiffness if jacobian else None)]
+
+
 @hookimpl
 def gossamer_register_forces(registry):
     registry.add_force(PointLoad)
     registry.add_force(FailingForce)
+    registry.add_force(UnderstatedSpring)

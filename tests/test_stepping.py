@@ -152,3 +152,30 @@ def test_edge_lengths_predictor_holds_fixed_nodes():
     guess = predicted_state(scene, q_old, v_old, 1e-2, "edge_lengths")
     np.testing.assert_array_equal(guess[scene.fixed], q_old[scene.fixed])
     np.testing.assert_array_equal(scene.positions(guess)[[0, 6]], scene.positions(q_old)[[0, 6]])
+
+
+def understated_attempt(divergence_factor, tmp_path):
+    raw = {**BASE, "plugins": {"extra": ["understated_spring"]},
+           "solver": {"max_iterations": 4, "divergence_factor": divergence_factor}}
+    sim = Simulation(case_from_dict(raw), tmp_path, manager=MANAGER, echo=False)
+    _, record, _ = sim.integrator.attempt(1e-3)
+    return record
+
+
+def test_divergence_factor_rejects_a_step_whose_residual_grows(tmp_path):
+    # Each update overshoots 20-fold: the residual grows about 19 times per iteration.
+    stopped = understated_attempt(10.0, tmp_path / "stopped")
+    assert not stopped.accepted
+    assert stopped.reason == "DIVERGED_DTOL" and stopped.iterations == 2
+    ran_on = understated_attempt(0.0, tmp_path / "ran_on")
+    assert not ran_on.accepted
+    assert ran_on.reason == "DIVERGED_MAX_IT" and ran_on.iterations == 4
+
+
+def test_divergence_factor_leaves_converging_steps_alone(tmp_path):
+    raw = {**BASE, "solver": {"divergence_factor": 10.0}}
+    with_test = Simulation(case_from_dict(raw), tmp_path / "with", manager=MANAGER, echo=False).run()
+    without = Simulation(case_from_dict(BASE), tmp_path / "without", manager=MANAGER, echo=False).run()
+    assert with_test["status"] == without["status"] == "finished"
+    assert with_test["rejected_steps"] == without["rejected_steps"]
+    assert with_test["newton_iterations"] == without["newton_iterations"]
