@@ -127,8 +127,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "fallback_max_cost": Key("float", 100.0, "-", "fallback: after the first step, solves fall back only while "
                                  "the full LU's counted factorisation work is at most this many lean ones", positive),
         "line_search": Key("str", "basic", "-", "PETSc line search type (basic: full Newton steps, as the paper)", None, ("bt", "basic", "l2", "cp")),
-        "predictor": Key("str", "velocity", "-", "initial Newton guess: old state plus dt*velocity (velocity), the "
-                         "old state (previous), or velocity with each edge put back to its old length (edge_lengths)",
+        "predictor": Key("str", "edge_lengths", "-", "initial Newton guess: old state plus dt*velocity with each "
+                         "edge put back to its old length (edge_lengths), without that (velocity), or the old state (previous)",
                          None, ("velocity", "previous", "edge_lengths")),
     },
     "output": {

@@ -363,3 +363,11 @@ def test_stop_after_ends_the_session_and_the_next_one_continues(tmp_path):
     rows = read_results(out / "results.csv")
     assert len(rows) == 3 and {r["threads.count"] for r in rows} == {1}
     assert [c["state"] for c in list_cases(path, out)].count("new") == 3
+
+
+def test_case_ids_that_look_like_numbers_stay_text(tmp_path):
+    path = tmp_path / "results.csv"
+    table = ResultsTable(path)
+    for ident in ("1e5663822654", "000123456789", "12345678901e"):
+        table.add({"case_id": ident, "status": "finished", "x": 1.0})
+    assert [r["case_id"] for r in read_results(path)] == ["1e5663822654", "000123456789", "12345678901e"]

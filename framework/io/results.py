@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 ID = "case_id"
+TEXT_COLUMNS = (ID, "status", "message", "host", "finished_at")  # read as written: an id like 1e5663822654 is no number
 
 
 def format_value(value: Any) -> str:
@@ -133,4 +134,5 @@ class ResultsTable:
 def read_results(path: Path | str) -> list[dict[str, Any]]:
     """The rows of a results.csv with numbers, booleans and empty cells parsed."""
     with open(path, newline="") as handle:
-        return [{k: parse_value(v) for k, v in row.items() if k is not None} for row in csv.DictReader(handle)]
+        return [{k: ((v or None) if k in TEXT_COLUMNS else parse_value(v)) for k, v in row.items() if k is not None}
+                for row in csv.DictReader(handle)]
