@@ -110,6 +110,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "target_iterations": Key("int", 4, "-", "newton rule: Newton iterations aimed for per step", at_least(1)),
         "target_linear_iterations": Key("int", 0, "-", "newton rule: GMRES iterations aimed for per Newton "
                                         "iteration (0: not counted)", non_negative),
+        "target_linear_until": Key("float", 0.0, "s", "newton rule: simulated time after which the GMRES "
+                                   "iterations no longer count (0: they count to the end)", non_negative),
         "mode": Key("str", "march", "-", "march: time steps to t_end; terminal: solve for the steady terminal "
                     "state in the far field directly ([terminal], docs/terminal.md)", None, ("march", "terminal")),
     },

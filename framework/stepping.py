@@ -24,7 +24,7 @@ class PaperController:
         self.dt_max = time_config["dt_max"]
         self.good_steps = 0
 
-    def accepted(self, dt: float, iterations: int, linear_iterations: int = 0) -> float:
+    def accepted(self, dt: float, iterations: int, linear_iterations: int = 0, t: float = 0.0) -> float:
         self.good_steps += 1
         if self.good_steps >= self.grow_after:
             self.good_steps = 0
@@ -42,16 +42,20 @@ class NewtonController:
     With ``target_linear_iterations`` the GMRES iterations per Newton iteration
     count too: dt scales by the smaller of the two ratios, so a Newton-Krylov
     run does not grow dt into solves whose preconditioner no longer holds.
+    After ``target_linear_until`` (s, if > 0) only Newton's iterations count:
+    a violent start can need the GMRES limit while its later steps do not.
     """
 
     def __init__(self, time_config: dict):
         self.target = time_config["target_iterations"]
         self.target_linear = time_config["target_linear_iterations"]
+        self.target_linear_until = time_config["target_linear_until"]
         self.dt_max = time_config["dt_max"]
 
-    def accepted(self, dt: float, iterations: int, linear_iterations: int = 0) -> float:
+    def accepted(self, dt: float, iterations: int, linear_iterations: int = 0, t: float = 0.0) -> float:
         ratio = np.sqrt(self.target / max(iterations, 1))
-        if self.target_linear and linear_iterations:
+        linear_counts = not self.target_linear_until or t <= self.target_linear_until
+        if self.target_linear and linear_iterations and linear_counts:
             ratio = min(ratio, np.sqrt(self.target_linear * max(iterations, 1) / linear_iterations))
         return min(dt * float(np.clip(ratio, 0.5, 2.0)), self.dt_max)
 
@@ -153,7 +157,7 @@ class Integrator:
         self.q = q_new
         self.t = record.t
         # A step clipped by dt_limit (output time, t_end) does not set the next dt.
-        self.dt = self.controller.accepted(max(self.dt, dt), record.iterations, record.linear_iterations)
+        self.dt = self.controller.accepted(max(self.dt, dt), record.iterations, record.linear_iterations, self.t)
         return record, rejected
 
 

@@ -44,7 +44,7 @@ def test_paper_controller_rule():
 
 
 def test_newton_controller_is_smooth_and_capped():
-    c = NewtonController({"target_iterations": 4, "target_linear_iterations": 0, "dt_max": 0.1})
+    c = NewtonController({"target_iterations": 4, "target_linear_iterations": 0, "target_linear_until": 0.0, "dt_max": 0.1})
     assert c.accepted(1e-3, 1) == pytest.approx(2e-3)
     assert c.accepted(1e-3, 16) == pytest.approx(0.5e-3)
     assert c.accepted(0.09, 1) == 0.1
@@ -53,13 +53,22 @@ def test_newton_controller_is_smooth_and_capped():
 
 
 def test_newton_controller_counts_gmres_iterations_per_newton_iteration_when_asked():
-    c = NewtonController({"target_iterations": 4, "target_linear_iterations": 5, "dt_max": 0.1})
+    c = NewtonController({"target_iterations": 4, "target_linear_iterations": 5, "target_linear_until": 0.0, "dt_max": 0.1})
     assert c.accepted(1e-3, 4, 20) == pytest.approx(1e-3)      # 5 per Newton iteration: on target
     assert c.accepted(1e-3, 4, 80) == pytest.approx(0.5e-3)    # 20 per Newton iteration: sqrt(1/4)
     assert c.accepted(1e-3, 4, 45) == pytest.approx(1e-3 * (20 / 45) ** 0.5)
     assert c.accepted(1e-3, 1, 1) == pytest.approx(2e-3)       # both easy: the x 2 cap
     assert c.accepted(1e-3, 16, 16) == pytest.approx(0.5e-3)   # Newton the harder one
     assert c.accepted(1e-3, 2, 0) == pytest.approx(1e-3 * 2 ** 0.5)  # direct solves: Newton alone
+
+
+def test_newton_controller_stops_counting_gmres_iterations_after_target_linear_until():
+    c = NewtonController({"target_iterations": 4, "target_linear_iterations": 5, "target_linear_until": 1e-3,
+                          "dt_max": 0.1})
+    assert c.accepted(1e-4, 4, 80, t=5e-4) == pytest.approx(0.5e-4)  # before: 20 per Newton iteration halve dt
+    assert c.accepted(1e-4, 4, 80, t=1e-3) == pytest.approx(0.5e-4)  # at the hand-over time still counted
+    assert c.accepted(1e-4, 4, 80, t=2e-3) == pytest.approx(1e-4)    # after: Newton's 4 of 4 alone
+    assert c.accepted(1e-4, 1, 80, t=2e-3) == pytest.approx(2e-4)
 
 
 def test_forced_newton_failure_shrinks_dt_then_dt_grows_back(tmp_path):
