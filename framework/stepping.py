@@ -108,7 +108,7 @@ class StepRecord:
 class Integrator:
     """State (t, q, v) advanced by backward Euler with an adaptive controller."""
 
-    def __init__(self, scene, assembler, solver, terms, time_config: dict, predictor: str = "edge_lengths"):
+    def __init__(self, scene, assembler, solver, terms, time_config: dict, predictor: str):
         self.scene, self.assembler, self.solver, self.terms = scene, assembler, solver, list(terms)
         self.controller = CONTROLLERS[time_config["controller"]](time_config)
         self.dt_min = time_config["dt_min"]

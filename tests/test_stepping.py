@@ -7,10 +7,9 @@ import numpy as np
 import pytest
 
 import loads
-from gossamer import case_from_dict
+from gossamer import build_scene, case_from_dict
 from gossamer.plugins import plugin_manager
 from gossamer.simulation import Simulation
-from gossamer import build_scene
 from gossamer.stepping import NewtonController, PaperController, predicted_state
 
 MANAGER = plugin_manager(extra_plugins=[loads])
