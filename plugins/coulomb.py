@@ -221,8 +221,8 @@ class Coulomb(ForceTerm):
         J = J if jacobian else None
         if not self.split:
             return [(F, J)]
-        total, r2_min = all_pairs_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e)
-        if r2_min < self.min_distance ** 2:  # a far pair (the near ones passed): find it
+        total, close = all_pairs_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e, self.min_distance ** 2)
+        if close:  # a far pair (the near ones passed): find it
             _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
                                     self.near_across, self.adjacent, self.k_e)
             if d < self.min_distance:

@@ -177,40 +177,39 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
 
 
 @njit(**FAST)
-def all_pairs_forces(px, py, pz, charge, k_e):
-    """Forces (n, 3) of every pair i < k, near ones included, and the smallest squared distance (m^2).
+def all_pairs_forces(px, py, pz, charge, k_e, limit2):
+    """Forces (n, 3) of every pair i != k, near ones included, and how many pairs are closer than sqrt(limit2).
 
-    One scalar pass over the upper triangle, each pair once (the closest-pair
-    search keeps it from vectorising, so halving the pairs pays more than a
-    vectorised row pass: 3.7 against 7.7 ns per pair); the near pairs'
-    share is taken out by the caller (their forces come from :func:`pair_forces`).
-    Two distinct nodes at one point give r2_min = 0, which the caller refuses.
+    A pass over each whole row whose inner loop only reduces, like
+    :func:`all_pairs_action`: it visits each pair twice and still runs 2.7
+    times faster than one scalar pass over the upper triangle with a
+    closest-pair search (3.7 against 10.2 ns per pair at 800 to 10,000 nodes,
+    `benchmarks/kernels.py`). The search is the part that does not vectorise
+    (a floating-point min keeps its NaN order), so the pass counts the pairs
+    closer than the limit instead, an integer sum. Each pair (i, k) with
+    r2 < limit2 counts twice, once from each row. The near pairs' share is
+    taken out by the caller (their forces come from :func:`pair_forces`).
+    Two distinct nodes at one point count as close for any limit2 > 0.
     """
     n = px.shape[0]
-    f0, f1, f2 = np.zeros(n), np.zeros(n), np.zeros(n)
-    r2_min = np.inf
+    forces = np.empty((n, 3))
+    close = 0
     for i in range(n):
         xi, yi, zi, qi = px[i], py[i], pz[i], charge[i]
         ax = ay = az = 0.0
-        row_min = np.inf
-        for k in range(i + 1, n):
+        for k in range(n):
             rx, ry, rz = xi - px[k], yi - py[k], zi - pz[k]
             r2 = rx * rx + ry * ry + rz * rz
-            inv2 = 1.0 / r2
-            c3 = qi * charge[k] * inv2 * np.sqrt(inv2)
-            ex, ey, ez = c3 * rx, c3 * ry, c3 * rz
-            ax += ex
-            ay += ey
-            az += ez
-            f0[k] -= ex
-            f1[k] -= ey
-            f2[k] -= ez
-            row_min = min(row_min, r2)
-        f0[i] += ax
-        f1[i] += ay
-        f2[i] += az
-        r2_min = min(r2_min, row_min)
-    return k_e * np.stack((f0, f1, f2), axis=1), r2_min
+            inv = 1.0 / np.sqrt(r2) if k != i else 0.0
+            c3 = charge[k] * inv * inv * inv
+            ax += c3 * rx
+            ay += c3 * ry
+            az += c3 * rz
+            close += 1 if (r2 < limit2) & (k != i) else 0
+        forces[i, 0] = k_e * qi * ax
+        forces[i, 1] = k_e * qi * ay
+        forces[i, 2] = k_e * qi * az
+    return forces, close
 
 
 @njit(cache=True)

@@ -160,8 +160,15 @@ def test_all_pairs_forces_less_the_near_pairs_are_the_far_pair_forces():
                                       term.near_across, term.adjacent, term.k_e)
     assert jacobian is None
     np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
-    _, r2_min = all_pairs_forces(*np.ascontiguousarray(x.T), term.charge, term.k_e)
     all_pairs = np.linalg.norm(x[:, None] - x[None], axis=2)[np.triu_indices(len(x), 1)]
-    assert np.sqrt(r2_min) == pytest.approx(all_pairs.min(), rel=1e-12)
-    assert d_far >= np.sqrt(r2_min)
+    assert d_far >= all_pairs.min()
+    for limit in (0.5 * all_pairs.min(), 0.999 * np.median(all_pairs), 2.0 * all_pairs.max()):
+        _, close = all_pairs_forces(*np.ascontiguousarray(x.T), term.charge, term.k_e, limit ** 2)
+        assert close == 2 * np.count_nonzero(all_pairs < limit)  # each close pair, once from each row
+
+
+def test_all_pairs_forces_count_coincident_nodes_as_close():
+    x = np.array([[0.0, 0.0, 0.0], [1e-3, 0.0, 0.0], [1e-3, 0.0, 0.0]])
+    _, close = all_pairs_forces(*np.ascontiguousarray(x.T), np.full(3, 1e-11), 8.99e9, 1e-20)
+    assert close == 2
 
