@@ -57,7 +57,7 @@ def neighbour_threads(scene, count: int) -> np.ndarray:
     return adjacent
 
 
-def near_pairs(thread, along, near_same, near_across, adjacent):
+def near_pairs(thread, along, near_same, near_across, adjacent, spider_layers):
     """Local index pairs (a, b), a < b, of the near block, built without visiting all pairs.
 
     The rule is the compiled kernels' ``is_near``. Returns (n_near, 2).
@@ -81,8 +81,12 @@ def near_pairs(thread, along, near_same, near_across, adjacent):
         b = table[t2[:, None], np.arange(n_cols)[None, :] + gap].ravel()
         keep = (a >= 0) & (b >= 0)
         found.append(np.stack([np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])], axis=1))
-    pairs = np.concatenate(found) if found else np.zeros((0, 2), dtype=np.int64)
-    return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]
+    crowd = np.flatnonzero((thread >= 0) & (along < spider_layers))
+    a, b = np.triu_indices(crowd.size, k=1)
+    a, b = crowd[a], crowd[b]
+    found.append(np.stack([a, b], axis=1)[thread[a] != thread[b]])
+    pairs = np.unique(np.concatenate(found), axis=0)    # rows sorted by (a, b), each pair once
+    return pairs
 
 
 class Coulomb(ForceTerm):
@@ -92,8 +96,9 @@ class Coulomb(ForceTerm):
     - ``exact``: one 6-DOF stencil [x_i, x_k] per pair with its exact local
       Jacobian (dense coupling; for few charged nodes);
     - ``matrix_free``: the near pairs (positions along the threads within
-      ``near_nodes`` on one thread, ``near_across`` between threads) as exact
-      pair stencils, the far pairs as one force per node from a compiled
+      ``near_nodes`` on one thread, ``near_across`` between threads, and
+      every pair between threads among their first ``spider_layers``
+      positions) as exact pair stencils, the far pairs as one force per node from a compiled
       all-pairs kernel (every pair once, less the near ones), and their
       Jacobian applied matrix-free: Newton-Krylov
       with the exact Jacobian, the sparse part as preconditioner;
@@ -123,6 +128,9 @@ class Coulomb(ForceTerm):
                            "along them differ by at most this many nodes (-1: none)", at_least(-1)),
         "near_threads": Key("int", 2, "-", "near block: each thread's this many nearest threads (start "
                             "layout) are its neighbours", at_least(0)),
+        "spider_layers": Key("int", 2, "-", "near block: every pair on two threads whose positions along "
+                             "them are both below this (the crowd at the spider, where all threads meet); "
+                             "these pairs stay in the lean preconditioner", at_least(0)),
     }
 
     @classmethod
@@ -147,9 +155,12 @@ class Coulomb(ForceTerm):
         if mode == "exact":
             local = np.stack(np.triu_indices(nodes.size, k=1), axis=1)
             self.near_same = self.near_across = nodes.size  # every pair is in the pair block
+            self.spider_layers = 0
         else:
             self.near_same, self.near_across = self.config["near_nodes"], self.config["near_across"]
-            local = near_pairs(self.thread, self.along, self.near_same, self.near_across, self.adjacent)
+            self.spider_layers = self.config["spider_layers"]
+            local = near_pairs(self.thread, self.along, self.near_same, self.near_across, self.adjacent,
+                               self.spider_layers)
         self.local_pair = np.ascontiguousarray(local, dtype=np.int64)
         self.pair_a, self.pair_b = self.local_pair[:, 0].copy(), self.local_pair[:, 1].copy()
         self.pair = nodes[local]                                      # (n_pairs, 2) global nodes
@@ -180,7 +191,7 @@ class Coulomb(ForceTerm):
             best = (float(dist[p]), *self.pair[p])
         if self.split:
             _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
-                                    self.near_across, self.adjacent, self.k_e)
+                                    self.near_across, self.adjacent, self.spider_layers, self.k_e)
             if d < best[0]:
                 best = (float(d), self.nodes[i], self.nodes[k])
         return best
@@ -193,18 +204,25 @@ class Coulomb(ForceTerm):
         return index == 0
 
     def lean_dropped(self, index: int):
-        """matrix_free: the near pairs between two threads leave the lean preconditioner.
+        """matrix_free: the near pairs between two threads leave the lean preconditioner, but for the spider's crowd.
 
         Without them the LU factors of the threads stay apart (no fill across
         the layers): 58,000 against 366,000 factor entries for S8u (1.0-4.5
         against 7.5 ms), 238,000 against 2.6 million for S32u (4 against
         180-290 ms; `benchmarks/components.py`), while GMRES needs a few more
-        iterations.
+        iterations. The pairs among the first ``spider_layers`` positions of
+        all threads stay: every thread starts at the spider, so there the
+        threads crowd at any time, and the repulsion between them is the
+        coupling GMRES misses most (S100u from t = 4e-4 s, a step of 1.5e-5
+        s: 33 GMRES iterations over 4 Newton systems without them, 13 with
+        two layers, for 1.7 times the factor entries;
+        `benchmarks/hard_steps.py step ... --spider-layers`).
         """
         if index != 0 or not self.has_action:
             return None
         a, b = self.thread[self.pair_a], self.thread[self.pair_b]
-        return (a >= 0) & (b >= 0) & (a != b)
+        crowd = (self.along[self.pair_a] < self.spider_layers) & (self.along[self.pair_b] < self.spider_layers)
+        return (a >= 0) & (b >= 0) & (a != b) & ~crowd
 
     def refuse(self, x, d, i, k, step):
         raise RunFailure(
@@ -224,7 +242,7 @@ class Coulomb(ForceTerm):
         total, close = all_pairs_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e, self.min_distance ** 2)
         if close:  # a far pair (the near ones passed): find it
             _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
-                                    self.near_across, self.adjacent, self.k_e)
+                                    self.near_across, self.adjacent, self.spider_layers, self.k_e)
             if d < self.min_distance:
                 self.refuse(x_all, d, self.nodes[i], self.nodes[k], step)
         return [(F, J), (total - self.node_sums(F), None)]

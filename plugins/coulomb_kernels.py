@@ -22,21 +22,24 @@ FAST = {"fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}, "error_model"
 
 
 @njit(cache=True, inline="always")
-def is_near(thread, along, i, k, near_same, near_across, adjacent):
+def is_near(thread, along, i, k, near_same, near_across, adjacent, spider_layers):
     """Whether pair (i, k) belongs to the explicit near block.
 
-    Positions along the threads within ``near_same`` on one thread, or within
+    Positions along the threads within ``near_same`` on one thread, within
     ``near_across`` on two threads that ``adjacent`` (indexed by thread + 1,
-    row 0 the spider) marks as neighbours.
+    row 0 the spider) marks as neighbours, or both among the first
+    ``spider_layers`` positions of two threads (the crowd at the spider).
     """
     gap = abs(along[i] - along[k])
     if thread[i] == thread[k]:
         return gap <= near_same
+    if thread[i] >= 0 and thread[k] >= 0 and along[i] < spider_layers and along[k] < spider_layers:
+        return True
     return adjacent[thread[i] + 1, thread[k] + 1] and gap <= near_across
 
 
 @njit(**FAST)
-def far_forces(x, charge, thread, along, near_same, near_across, adjacent, k_e):
+def far_forces(x, charge, thread, along, near_same, near_across, adjacent, spider_layers, k_e):
     """Forces (n, 3) of all pairs not near, and the closest such pair (distance, i, k)."""
     n = x.shape[0]
     f = np.zeros((n, 3))
@@ -45,7 +48,7 @@ def far_forces(x, charge, thread, along, near_same, near_across, adjacent, k_e):
         xi, yi, zi = x[i, 0], x[i, 1], x[i, 2]
         fx = fy = fz = 0.0
         for k in range(i + 1, n):
-            if is_near(thread, along, i, k, near_same, near_across, adjacent):
+            if is_near(thread, along, i, k, near_same, near_across, adjacent, spider_layers):
                 continue
             rx, ry, rz = xi - x[k, 0], yi - x[k, 1], zi - x[k, 2]
             d2 = rx * rx + ry * ry + rz * rz
@@ -66,7 +69,7 @@ def far_forces(x, charge, thread, along, near_same, near_across, adjacent, k_e):
 
 
 @njit(**FAST)
-def far_action(x, charge, thread, along, near_same, near_across, adjacent, k_e, d):
+def far_action(x, charge, thread, along, near_same, near_across, adjacent, spider_layers, k_e, d):
     """(dF/dx) d (n, 3) of all pairs not near, for a displacement d (n, 3)."""
     n = x.shape[0]
     y = np.zeros((n, 3))
@@ -75,7 +78,7 @@ def far_action(x, charge, thread, along, near_same, near_across, adjacent, k_e, 
         dxi, dyi, dzi = d[i, 0], d[i, 1], d[i, 2]
         ax = ay = az = 0.0
         for k in range(i + 1, n):
-            if is_near(thread, along, i, k, near_same, near_across, adjacent):
+            if is_near(thread, along, i, k, near_same, near_across, adjacent, spider_layers):
                 continue
             rx, ry, rz = xi - x[k, 0], yi - x[k, 1], zi - x[k, 2]
             ux, uy, uz = dxi - d[k, 0], dyi - d[k, 1], dzi - d[k, 2]

@@ -53,7 +53,7 @@ def test_numpy_yardstick_times_the_all_pairs_sum_of_the_compiled_kernel():
     ms, forces = numpy_all_pairs(x, charge, repeats=1)
     thread, along = np.arange(n), np.zeros(n, dtype=np.int64)   # one node per thread, none adjacent
     adjacent = np.eye(n + 1, dtype=np.bool_)
-    expected, *_ = far_forces(x, charge, thread, along, 0, -1, adjacent, 8.9875517923e9)
+    expected, *_ = far_forces(x, charge, thread, along, 0, -1, adjacent, 0, 8.9875517923e9)
     np.testing.assert_allclose(forces, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
     assert 0.0 < ms < 1e4
 

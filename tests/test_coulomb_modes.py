@@ -32,14 +32,16 @@ def case(count=3, nodes=8, spider=False, distribution="uniform", length=0.05):
 
 @pytest.mark.parametrize("near_same, near_across", [(0, -1), (1, 0), (3, 2), (0, 4)])
 @pytest.mark.parametrize("spider, near_threads", [(False, 2), (True, 2), (False, 1), (True, 5)])
-def test_near_pairs_are_exactly_the_pairs_the_kernels_skip(near_same, near_across, spider, near_threads):
+@pytest.mark.parametrize("spider_layers", [0, 2])
+def test_near_pairs_are_exactly_the_pairs_the_kernels_skip(near_same, near_across, spider, near_threads,
+                                                           spider_layers):
     scene = scene_for(case(count=6, nodes=6, spider=spider))
     nodes = coulomb_nodes(scene)
     thread, along = scene.node_thread[nodes].astype(np.int64), along_threads(scene, nodes).astype(np.int64)
     adjacent = neighbour_threads(scene, near_threads)
     brute = {(a, b) for a, b in itertools.combinations(range(nodes.size), 2)
-             if is_near.py_func(thread, along, a, b, near_same, near_across, adjacent)}
-    found = near_pairs(thread, along, near_same, near_across, adjacent)
+             if is_near.py_func(thread, along, a, b, near_same, near_across, adjacent, spider_layers)}
+    found = near_pairs(thread, along, near_same, near_across, adjacent, spider_layers)
     assert len(found) == len(brute)  # no pair twice
     assert set(map(tuple, found.tolist())) == brute
 
@@ -96,7 +98,7 @@ def test_far_pairs_closer_than_min_distance_are_refused():
     q = scene.q0.copy()
     step = StepContext(t_old=0.5, dt=0.01, q_old=q.copy(), v_old=np.zeros_like(q))
     a, b = 1, scene.nodes_per_thread + 6          # thread 0 position 0, thread 1 position 5: a far pair
-    assert not is_near.py_func(term.thread, term.along, a - 1, b - 1, 1, 0, term.adjacent)
+    assert not is_near.py_func(term.thread, term.along, a - 1, b - 1, 1, 0, term.adjacent, term.spider_layers)
     scene.positions(q)[b] = scene.positions(q)[a] + [0.0, 4e-4, 0.0]
     with pytest.raises(RunFailure, match=rf"nodes {a} .* {b} .*0.0004 m apart .*t = 0\.51"):
         term.evaluate(q, step, jacobian=False)
@@ -145,7 +147,8 @@ def test_all_pairs_action_less_the_near_pairs_is_the_far_pair_action():
     dq = np.random.default_rng(3).standard_normal(scene.ndof)
     (_, fast), x = term.jacobian_action(q, step, dq), scene.positions(q)[term.nodes]
     reference = far_action(np.ascontiguousarray(x), term.charge, term.thread, term.along, term.near_same,
-                           term.near_across, term.adjacent, term.k_e, np.ascontiguousarray(dq[term.node_stencils]))
+                           term.near_across, term.adjacent, term.spider_layers, term.k_e,
+                           np.ascontiguousarray(dq[term.node_stencils]))
     np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
 
 
@@ -157,7 +160,7 @@ def test_all_pairs_forces_less_the_near_pairs_are_the_far_pair_forces():
     [(_, _), (fast, jacobian)] = term.evaluate(q, step_context(scene, q))
     x = np.ascontiguousarray(scene.positions(q)[term.nodes])
     reference, d_far, *_ = far_forces(x, term.charge, term.thread, term.along, term.near_same,
-                                      term.near_across, term.adjacent, term.k_e)
+                                      term.near_across, term.adjacent, term.spider_layers, term.k_e)
     assert jacobian is None
     np.testing.assert_allclose(fast, reference, rtol=0, atol=1e-12 * np.abs(reference).max())
     all_pairs = np.linalg.norm(x[:, None] - x[None], axis=2)[np.triu_indices(len(x), 1)]

@@ -11,6 +11,7 @@ by < 1e-9 m per step; over ~40 steps the paths agree to ~1e-7 m).
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from gossamer import case_from_dict
 from gossamer.assembler import Assembler
@@ -29,15 +30,21 @@ def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_fre
             "output": {"vtk": False, "progress": 0.0}, "plugins": {"coulomb": {"jacobian": jacobian}}}
 
 
-def test_lean_preconditioner_leaves_out_exactly_the_near_pairs_between_threads():
+@pytest.mark.parametrize("spider_layers", [0, 1, 2])
+def test_lean_preconditioner_leaves_out_exactly_the_near_pairs_between_threads(spider_layers):
     scene = scene_for({"threads": {"count": 4, "nodes": 6, "length": 0.05, "spacing": 5e-3},
                        "charge": {"total": 2e-9, "distribution": "uniform", "spider_in_coulomb": True},
                        "field": {"model": "uniform"}})
-    coulomb = Coulomb(scene, {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 1})
+    coulomb = Coulomb(scene, {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 1,
+                              "spider_layers": spider_layers})
     dropped = coulomb.lean_dropped(0)
     threads = scene.node_thread[coulomb.pair]
-    across = (threads[:, 0] >= 0) & (threads[:, 1] >= 0) & (threads[:, 0] != threads[:, 1])
+    along = (coulomb.pair - 1) % scene.nodes_per_thread                       # position along the thread
+    crowd = (along < spider_layers).all(axis=1)
+    across = (threads[:, 0] >= 0) & (threads[:, 1] >= 0) & (threads[:, 0] != threads[:, 1]) & ~crowd
     assert across.any() and (~across).any()            # both kinds are present
+    # Every pair of the spider's crowd is in the near block (4 threads, 6 pairs of threads per layer pair).
+    assert np.count_nonzero(crowd & (threads[:, 0] != threads[:, 1])) == 6 * spider_layers ** 2
     np.testing.assert_array_equal(dropped, across)
     assert coulomb.lean_dropped(1) is None             # the far block has no COO Jacobian
 
