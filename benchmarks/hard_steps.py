@@ -118,12 +118,17 @@ def layer_crowding(scene, q: np.ndarray, k_e: float) -> dict:
 
 
 def spider_block(sim, q: np.ndarray, layers: int) -> sp.csr_matrix:
-    """Scaled Jacobian (free DOFs) of every pair between threads among the first ``layers`` nodes of each thread."""
+    """Scaled Jacobian (free DOFs) of every pair between threads among the first ``layers`` nodes of each thread.
+
+    Less the pairs the lean LU holds already (Coulomb's ``spider_layers``).
+    """
     scene = sim.scene
     node = np.arange(1, scene.n_nodes)
-    nodes = node[(node - 1) % scene.nodes_per_thread < layers]
+    along = (node - 1) % scene.nodes_per_thread
+    nodes, along = node[along < layers], along[along < layers]
     a, b = np.triu_indices(nodes.size, k=1)
-    cross = scene.node_thread[nodes[a]] != scene.node_thread[nodes[b]]
+    in_lean = np.maximum(along[a], along[b]) < getattr(coulomb_term(sim), "spider_layers", 0)
+    cross = (scene.node_thread[nodes[a]] != scene.node_thread[nodes[b]]) & ~in_lean
     return pairs_block(sim, q, nodes[a[cross]], nodes[b[cross]])
 
 

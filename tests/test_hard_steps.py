@@ -8,9 +8,22 @@ from benchmarks.hard_steps import build, gmres_count, layer_crowding, march, spi
 
 @pytest.fixture(scope="module")
 def marched():
-    sim = build("n2u", [])          # two uniform threads, 200 charged nodes: Newton-Krylov
+    # Two uniform threads, 200 charged nodes: Newton-Krylov. No spider crowd in the lean LU, so the
+    # spider block holds every pair between threads among the first layers.
+    sim = build("n2u", ["plugins.coulomb.spider_layers=0"])
     state = march(sim, 1e-3, echo=lambda _: None)
     return sim, state
+
+
+def test_spider_block_leaves_out_the_pairs_the_lean_preconditioner_holds(marched):
+    sim, state = marched
+    default = build("n2u", [])      # spider_layers = 2: the first two layers' pairs are in the lean LU
+    q = state["q"]
+    assert spider_block(default, q, 2).nnz == 0
+    extra, everything = spider_block(default, q, 3), spider_block(sim, q, 3)
+    crowd = spider_block(sim, q, 2)
+    assert extra.nnz > 0
+    assert abs(extra + crowd - everything).max() <= 1e-12 * abs(everything).max()
 
 
 def cross_thread_forces(scene, q, nodes, k_e):
