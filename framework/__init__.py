@@ -40,6 +40,10 @@ Taylor-rate check on straight, bent and twisted states), ``fd_check``,
 ``scene_for``, ``term_force``.
 """
 
+from .vector_width import prefer_wide_vectors
+
+prefer_wide_vectors()  # before any compiled kernel: numba reads it when it first compiles
+
 from .case import Case, Key, at_least, case_from_dict, in_range, load_case, non_negative, positive
 from .errors import CaseError, GossamerError, PluginError, RunFailure
 from .force_term import FieldModel, ForceTerm, StepContext

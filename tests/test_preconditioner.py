@@ -55,8 +55,11 @@ def test_lean_preconditioner_leaves_out_exactly_the_near_pairs_between_threads(s
     assert exact.lean_keep is None                     # nothing to leave out without the action
 
 
-def run(preconditioner, squeeze_lean=False, fallback=True):
-    sim = Simulation(case_from_dict(raw_case(preconditioner, fallback=fallback)), echo=False)
+def run(preconditioner, squeeze_lean=False, fallback=True, spacing=None):
+    raw = raw_case(preconditioner, fallback=fallback)
+    if spacing is not None:
+        raw["threads"]["spacing"] = spacing
+    sim = Simulation(case_from_dict(raw), echo=False)
     if squeeze_lean:  # GMRES on the lean LU gets one iteration: every solve must fall back
         sim.solver.snes.getKSP().setTolerances(max_it=1)
     summary = sim.run()
@@ -102,9 +105,12 @@ def test_without_fallback_a_failed_lean_solve_rejects_the_step():
 
 
 def test_without_fallback_lean_reaches_the_full_states_where_gmres_never_fails():
-    full_sim, full = run("full")
-    sim, lean = run("lean", fallback=False)
-    assert lean["steps"] == full["steps"] and lean["rejected_steps"] == 0
+    # Threads 0.3 mm apart: at the default 0.1 mm the lean LU's first step is marginal (534-774 GMRES
+    # iterations against the full LU's 264, and whether one step is rejected depends on the rounding,
+    # which the compiled kernels' vector width changes).
+    full_sim, full = run("full", spacing=3e-4)
+    sim, lean = run("lean", fallback=False, spacing=3e-4)
+    assert lean["steps"] == full["steps"] and full["rejected_steps"] == lean["rejected_steps"] == 0
     n3 = 3 * full_sim.scene.n_nodes
     assert np.max(np.abs(sim.integrator.q[:n3] - full_sim.integrator.q[:n3])) < 1e-6
 
