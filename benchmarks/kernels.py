@@ -5,6 +5,9 @@
 Random positions in a 0.5 m box, uniform charges; the action is applied to a
 random displacement. Prints n, the forces' and the action's ms per call and
 ns per pair (n (n - 1) / 2 pairs); the action both in double and in single precision.
+With GOSSAMER_VECTOR_WIDTH=512 in the environment the kernels compile for
+512-bit vectors (gossamer.vector_width) and the forces refine the inverse
+distance from single precision's estimate, as the Coulomb term then does.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ def best_seconds(function, args, repeats: int, rounds: int = 5) -> float:
 
 
 def main(argv=None) -> int:
+    from gossamer.vector_width import wide_vectors
     from gossamer_plugins.coulomb_kernels import all_pairs_action, all_pairs_forces
 
     sizes = [int(a) for a in (argv if argv is not None else sys.argv[1:])] or [800, 3200, 10000]
@@ -43,7 +47,7 @@ def main(argv=None) -> int:
         d = [np.ascontiguousarray(c) for c in rng.standard_normal((3, n))]
         charge = np.full(n, 2.5e-11)
         single, zero = np.float32, np.zeros(n)
-        forces_args, action_args = (*x, charge, k_e, 0.0), (*x, zero, zero, zero, charge, k_e, *d, 1.0)
+        forces_args, action_args = (*x, charge, k_e, 0.0, wide_vectors()), (*x, zero, zero, zero, charge, k_e, *d, 1.0)
         # The single-precision pass on O(1) data in high and low parts, as the Coulomb term hands it over.
         high = [c.astype(single) for c in x]
         low = [(c - h).astype(single) for c, h in zip(x, high)]

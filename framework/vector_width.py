@@ -1,4 +1,4 @@
-"""Let numba's compiler use 512-bit vectors on processors that have them.
+"""Let numba's compiler use 512-bit vectors on processors that have them, when asked to.
 
 LLVM tunes processors with AVX-512 (Skylake-SP, Ice Lake, Sapphire Rapids)
 to prefer 256-bit vectors, so the all-pairs Coulomb kernels, whose inner
@@ -8,21 +8,40 @@ takes 82 against 144 ms (`benchmarks/kernels.py`); the double-precision
 forces do not change. Only the vector width changes: the same loops, summed
 in another order, agree to rounding.
 
-This sets ``NUMBA_CPU_FEATURES`` to the host's features less
+The price: code that runs 512-bit instructions now and then among Python
+work got slower on this machine (S1 0.25 against 0.15-0.19 s, S8u 2.5
+against 2.2-2.3 s, best of three, same iteration counts), as processors
+lower their clock for such instructions. So it is opt-in:
+``GOSSAMER_VECTOR_WIDTH=512`` in the environment, for runs dominated by
+the all-pairs kernels (S32u, S100u).
+
+With it, importing gossamer sets ``NUMBA_CPU_FEATURES`` to the host's features less
 ``prefer-256-bit`` before any kernel is compiled, unless the user has set
 ``NUMBA_CPU_NAME`` or ``NUMBA_CPU_FEATURES`` (theirs wins; set
 ``NUMBA_CPU_FEATURES`` to the output of
 ``llvmlite.binding.get_host_cpu_features().flatten()`` to keep LLVM's
-default). numba's cache keys compiled code by these features, so the
+default). The value set is also kept in ``GOSSAMER_NUMBA_CPU_FEATURES``: a
+process that inherits both, as MPI ranks on another host of a cluster may,
+recomputes them for its own host instead of compiling for another
+processor. numba's cache keys compiled code by these features, so the
 kernels compile once more after the switch.
 """
 
 import os
 import sys
 
+MARKER = "GOSSAMER_NUMBA_CPU_FEATURES"
+
 
 def prefer_wide_vectors(environ=os.environ) -> bool:
-    """Set numba's CPU features for 512-bit vectors where the host has AVX-512; whether it did."""
+    """With GOSSAMER_VECTOR_WIDTH=512, set numba's CPU features for 512-bit vectors where the host has AVX-512.
+
+    Returns whether it did.
+    """
+    if MARKER in environ and environ.get("NUMBA_CPU_FEATURES") == environ[MARKER]:
+        del environ["NUMBA_CPU_FEATURES"], environ[MARKER]   # ours, maybe from another host: compute anew
+    if environ.get("GOSSAMER_VECTOR_WIDTH") != "512":
+        return False
     if "NUMBA_CPU_NAME" in environ or "NUMBA_CPU_FEATURES" in environ:
         return False
     try:
@@ -32,8 +51,13 @@ def prefer_wide_vectors(environ=os.environ) -> bool:
         return False
     if not features.get("avx512f", False):
         return False
-    environ["NUMBA_CPU_FEATURES"] = features.flatten() + ",-prefer-256-bit"
+    environ["NUMBA_CPU_FEATURES"] = environ[MARKER] = features.flatten() + ",-prefer-256-bit"
     if "numba" in sys.modules:  # imported before us: read the environment again (nothing compiled yet)
         from numba.core import config
         config.reload_config()
     return True
+
+
+def wide_vectors(environ=os.environ) -> bool:
+    """Whether numba compiles for 512-bit vectors in this process (set by :func:`prefer_wide_vectors`)."""
+    return MARKER in environ and environ.get("NUMBA_CPU_FEATURES") == environ[MARKER]

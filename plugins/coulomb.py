@@ -12,6 +12,7 @@ import numpy as np
 
 from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
+from gossamer.vector_width import wide_vectors
 
 from .coulomb_kernels import all_pairs_action, all_pairs_forces, far_forces, pair_action, pair_forces
 
@@ -239,7 +240,8 @@ class Coulomb(ForceTerm):
         J = J if jacobian else None
         if not self.split:
             return [(F, J)]
-        total, close = all_pairs_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e, self.min_distance ** 2)
+        total, close = all_pairs_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e, self.min_distance ** 2,
+                                        wide_vectors())
         if close:  # a far pair (the near ones passed): find it
             _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
                                     self.near_across, self.adjacent, self.spider_layers, self.k_e)

@@ -180,19 +180,29 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
 
 
 @njit(**FAST)
-def all_pairs_forces(px, py, pz, charge, k_e, limit2):
+def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     """Forces (n, 3) of every pair i != k, near ones included, and how many pairs are closer than sqrt(limit2).
 
     A pass over each whole row whose inner loop only reduces, like
     :func:`all_pairs_action`: it visits each pair twice and still runs 2.7
     times faster than one scalar pass over the upper triangle with a
-    closest-pair search (3.7 against 10.2 ns per pair at 800 to 10,000 nodes,
-    `benchmarks/kernels.py`). The search is the part that does not vectorise
-    (a floating-point min keeps its NaN order), so the pass counts the pairs
-    closer than the limit instead, an integer sum. Each pair (i, k) with
-    r2 < limit2 counts twice, once from each row. The near pairs' share is
-    taken out by the caller (their forces come from :func:`pair_forces`).
-    Two distinct nodes at one point count as close for any limit2 > 0.
+    closest-pair search (3.7 against 10.2 ns per pair at 800 to 10,000
+    nodes, `benchmarks/kernels.py`, 256-bit vectors and a division). The
+    search is the part that does not vectorise (a floating-point min keeps
+    its NaN order), so the pass counts the pairs closer than the limit
+    instead, an integer sum. Each pair (i, k) with
+    r2 < limit2 counts twice, once from each row. With ``refine`` the
+    inverse distance starts from single precision's reciprocal square root
+    and takes two Newton steps in double precision (relative error 2^-14 ->
+    5e-9 -> 4e-17; from a 2^-12 estimate 1e-14): with 512-bit vectors
+    (:mod:`gossamer.vector_width`) 2.2 against 3.5 ns per pair at 10,000
+    nodes, but with 256-bit vectors 4.6 against 3.7, as the conversions
+    then cost more than the division saves. Distances beyond single
+    precision's range (below 1e-19 m, where forces are refused anyway, or
+    above 1e19 m) are not for it.
+    The near pairs' share is taken out by the caller (their forces come
+    from :func:`pair_forces`). Two distinct nodes at one point count as
+    close for any limit2 > 0.
     """
     n = px.shape[0]
     forces = np.empty((n, 3))
@@ -203,7 +213,13 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2):
         for k in range(n):
             rx, ry, rz = xi - px[k], yi - py[k], zi - pz[k]
             r2 = rx * rx + ry * ry + rz * rz
-            inv = 1.0 / np.sqrt(r2) if k != i else 0.0
+            if refine:  # single precision's estimate of 1/sqrt(r2), then two Newton steps in double
+                y = np.float64(np.float32(1.0) / np.sqrt(np.float32(r2)))
+                y = y * (1.5 - 0.5 * r2 * y * y)
+                y = y * (1.5 - 0.5 * r2 * y * y)
+            else:
+                y = 1.0 / np.sqrt(r2)
+            inv = y if k != i else 0.0
             c3 = charge[k] * inv * inv * inv
             ax += c3 * rx
             ay += c3 * ry

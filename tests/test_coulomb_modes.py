@@ -175,3 +175,16 @@ def test_all_pairs_forces_count_coincident_nodes_as_close():
     _, close = all_pairs_forces(*np.ascontiguousarray(x.T), np.full(3, 1e-11), 8.99e9, 1e-20)
     assert close == 2
 
+
+
+@pytest.mark.parametrize("refine", [False, True])
+def test_all_pairs_forces_are_inverse_square_to_double_precision_at_any_distance(refine):
+    """Two nodes r apart, r from 0.1 um to 1 km: the inverse distance (divided or Newton-refined) against k q^2 / r^2."""
+    k_e, q = 8.9875517923e9, 2.5e-11
+    for r in np.logspace(-7, 3, 41):
+        x = np.array([[0.3, -0.2, 0.1], [0.3 + r * 0.6, -0.2 + r * 0.8, 0.1]])
+        forces, close = all_pairs_forces(*np.ascontiguousarray(x.T), np.full(2, q), k_e, 0.0, refine)
+        expected = k_e * q * q / np.sum((x[1] - x[0]) ** 2)   # the distance as the kernel rounds it
+        assert close == 0
+        np.testing.assert_allclose(np.linalg.norm(forces, axis=1), expected, rtol=1e-14)
+        np.testing.assert_allclose(forces[0], -forces[1], rtol=1e-14)
