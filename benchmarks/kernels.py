@@ -47,7 +47,8 @@ def main(argv=None) -> int:
         d = [np.ascontiguousarray(c) for c in rng.standard_normal((3, n))]
         charge = np.full(n, 2.5e-11)
         single, zero = np.float32, np.zeros(n)
-        forces_args, action_args = (*x, charge, k_e, 0.0, wide_vectors()), (*x, zero, zero, zero, charge, k_e, *d, 1.0)
+        forces_args = (*x, charge, k_e, 0.0, wide_vectors())
+        action_args = (*x, zero, zero, zero, charge, k_e, *d, 1.0)
         # The single-precision pass on O(1) data in high and low parts, as the Coulomb term hands it over.
         high = [c.astype(single) for c in x]
         low = [(c - h).astype(single) for c, h in zip(x, high)]

@@ -40,7 +40,7 @@ def prefer_wide_vectors(environ=os.environ) -> bool:
 
     Returns whether it did.
     """
-    if MARKER in environ and environ.get("NUMBA_CPU_FEATURES") == environ[MARKER]:
+    if wide_vectors(environ):
         del environ["NUMBA_CPU_FEATURES"], environ[MARKER]   # ours, maybe from another host: compute anew
     if environ.get("GOSSAMER_VECTOR_WIDTH") != "512":
         return False

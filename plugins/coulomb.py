@@ -170,6 +170,7 @@ class Coulomb(ForceTerm):
         self.dofs = np.concatenate([scene.node_dofs(self.pair[:, 0]), scene.node_dofs(self.pair[:, 1])], axis=1)
         self.node_stencils = scene.node_dofs(nodes)
         self.min_distance = self.config["min_distance"] or 2.0 * scene.case["threads"]["radius"]
+        self.refine = wide_vectors()  # the forces' Newton-refined inverse distance pays with 512-bit vectors only
         x0 = scene.positions(scene.q0)[nodes]
         d, _, _ = self.closest_pair(x0)
         if d < self.min_distance:
@@ -241,7 +242,7 @@ class Coulomb(ForceTerm):
         if not self.split:
             return [(F, J)]
         total, close = all_pairs_forces(*np.ascontiguousarray(x.T), self.charge, self.k_e, self.min_distance ** 2,
-                                        wide_vectors())
+                                        self.refine)
         if close:  # a far pair (the near ones passed): find it
             _, d, i, k = far_forces(x, self.charge, self.thread, self.along, self.near_same,
                                     self.near_across, self.adjacent, self.spider_layers, self.k_e)

@@ -190,8 +190,8 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     nodes, `benchmarks/kernels.py`, 256-bit vectors and a division). The
     search is the part that does not vectorise (a floating-point min keeps
     its NaN order), so the pass counts the pairs closer than the limit
-    instead, an integer sum. Each pair (i, k) with
-    r2 < limit2 counts twice, once from each row. With ``refine`` the
+    instead, an integer sum; each pair (i, k) with r2 < limit2 counts
+    twice, once from each row. With ``refine`` the
     inverse distance starts from single precision's reciprocal square root
     and takes two Newton steps in double precision (relative error 2^-14 ->
     5e-9 -> 4e-17; from a 2^-12 estimate 1e-14): with 512-bit vectors
@@ -199,10 +199,9 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     nodes, but with 256-bit vectors 4.6 against 3.7, as the conversions
     then cost more than the division saves. Distances beyond single
     precision's range (below 1e-19 m, where forces are refused anyway, or
-    above 1e19 m) are not for it.
-    The near pairs' share is taken out by the caller (their forces come
-    from :func:`pair_forces`). Two distinct nodes at one point count as
-    close for any limit2 > 0.
+    above 1e19 m) are not for it. The near pairs' share is taken out by
+    the caller (their forces come from :func:`pair_forces`). Two distinct
+    nodes at one point count as close for any limit2 > 0.
     """
     n = px.shape[0]
     forces = np.empty((n, 3))
