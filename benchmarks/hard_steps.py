@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/hard_steps.py march S100u 4e-4 s100u.npz [--set KEY=VALUE ...]
     .venv/bin/python benchmarks/hard_steps.py layers S100u s100u.npz
-    .venv/bin/python benchmarks/hard_steps.py step S100u s100u.npz 1e-4 [--spider-layers 1,2,4] [--full]
+    .venv/bin/python benchmarks/hard_steps.py step S100u s100u.npz 1e-4 [--spider-layers 1,2,4] [--full] [--ring]
     .venv/bin/python benchmarks/hard_steps.py resume S100u s100u.npz 90 [--verbose] [--save FILE] [--set ...]
 
 ``march`` advances a benchmark scene to a time and saves (t, q, v); ``resume``
@@ -19,7 +19,7 @@ solver's rtol and restart) on several preconditioners: the lean LU, the lean
 LU plus every pair between threads among the first K layers (the spider's
 crowded neighbourhood), with ``--full`` the solver's full LU and with
 ``--same-layer`` the lean LU plus every pair between threads at the same
-height. It prints the fastest node's move in dt, each Newton iteration's
+height, and with ``--ring`` the ring preconditioner (``gossamer.ring``). It prints the fastest node's move in dt, each Newton iteration's
 largest residual entries, the iterations and the true relative residual
 each preconditioner needed, and, with ``--modes``, the largest eigenvalues of J P^-1 - 1 (Arnoldi). The Newton
 update taken is the lean one's. Diagnostics only: nothing here is on the
@@ -191,7 +191,7 @@ def gmres_count(operator, rhs, precondition, rtol: float, restart: int, max_it: 
 
 
 def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newton=3, modes=False,
-                 max_it=1000, echo=print, same_layer=False, restart=None) -> list[dict]:
+                 max_it=1000, echo=print, same_layer=False, restart=None, ring=False) -> list[dict]:
     """Newton systems of one step of ``dt`` from ``state``: per iteration the residual and each preconditioner's GMRES."""
     from gossamer.force_term import StepContext
     from gossamer.stepping import predicted_state
@@ -221,15 +221,23 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
                                       for k in spider_layers] + ([("full", J.tocsc())] if full else [])
         if same_layer:
             candidates.append(("lean + same-layer pairs", (P + same_layer_block(sim, q)).tocsc()))
+        if ring:
+            candidates.append(("ring", None))
         row = {"iteration": iteration, "residual": float(np.abs(residual).max()), "solves": []}
         updates = []
         for label, matrix in candidates:
             t0 = time.perf_counter()
-            lu = sla.splu(matrix, permc_spec="COLAMD")
+            if matrix is None:
+                lu = ring_preconditioner(sim)
+                lu.build(values, q)
+                entries = lu.modes * lu.m ** 2
+            else:
+                lu = sla.splu(matrix, permc_spec="COLAMD")
+                entries = int(lu.L.nnz + lu.U.nnz)
             factor_s = time.perf_counter() - t0
             its, relative, x = gmres_count(operator, -residual, lu.solve, rtol, restart, max_it)
             solve = {"preconditioner": label, "gmres": its, "relative_residual": relative,
-                     "factor_entries": int(lu.L.nnz + lu.U.nnz), "factor_s": round(factor_s, 3)}
+                     "factor_entries": entries, "factor_s": round(factor_s, 3)}
             if modes:
                 shifted = sla.LinearOperator((n, n), matvec=lambda y, lu=lu: operator @ lu.solve(y) - y)
                 solve["outliers"] = np.sort_complex(sla.eigs(shifted, k=6, which="LM", tol=1e-3, maxiter=300,
@@ -242,6 +250,15 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
         q = q.copy()
         q[assembler.free] += updates[0]                     # the lean LU's solution
     return rows
+
+
+def ring_preconditioner(sim):
+    """The simulation's ring preconditioner, made once."""
+    from gossamer.ring import RingPreconditioner
+
+    if getattr(sim, "_ring", None) is None:
+        sim._ring = RingPreconditioner(sim.assembler)
+    return sim._ring
 
 
 def describe(solve: dict) -> str:
@@ -262,6 +279,7 @@ def main(argv=None) -> int:
     parser.add_argument("--full", action="store_true", help="step: also the full LU")
     parser.add_argument("--modes", action="store_true", help="step: also the outlying eigenvalues of J P^-1")
     parser.add_argument("--same-layer", action="store_true", help="step: also the lean LU plus every same-layer pair")
+    parser.add_argument("--ring", action="store_true", help="step: also the ring preconditioner")
     parser.add_argument("--restart", type=int, default=None, help="step: GMRES restart (default: the solver's)")
     parser.add_argument("--max-it", type=int, default=1000, help="step: GMRES iterations at most")
     parser.add_argument("--newton", type=int, default=3)
@@ -291,7 +309,7 @@ def main(argv=None) -> int:
         return 0
     layers = [int(k) for k in args.spider_layers.split(",") if k]
     step_systems(sim, state, float(args.rest[1]), layers, args.full, args.newton, args.modes, args.max_it,
-                 same_layer=args.same_layer, restart=args.restart)
+                 same_layer=args.same_layer, restart=args.restart, ring=args.ring)
     return 0
 
 

@@ -123,7 +123,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "divergence_factor": Key("float", 0.0, "-", "reject a step as soon as a Newton iteration after the second "
                                  "multiplies the residual's max-norm by more than this (0: never)", non_negative),
         "preconditioner": Key("str", "lean", "-", "Newton-Krylov only: lean leaves the near pairs between "
-                              "threads out of the LU (the operator keeps them); full keeps them", None, ("lean", "full")),
+                              "threads out of the LU (the operator keeps them); full keeps them; ring starts on "
+                              "the block-circulant ring preconditioner (exact while the threads keep their start "
+                              "polygon's symmetry) and goes on with lean", None, ("lean", "full", "ring")),
+        "ring_max_linear": Key("float", 10.0, "-", "ring: leave it for the lean LU after a solve with more GMRES "
+                               "iterations per Newton iteration than this", positive),
         "fallback": Key("bool", True, "-", "lean: solve a run's first step on the full LU and go on with it where "
                         "GMRES fails on the lean one; false: lean always, a failed solve rejects the step"),
         "fallback_max_cost": Key("float", 100.0, "-", "fallback: after the first step, solves fall back only while "

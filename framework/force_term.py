@@ -119,6 +119,20 @@ class ForceTerm:
         """
         raise NotImplementedError
 
+    def ring_rows(self, q: np.ndarray, frames: np.ndarray, relative: np.ndarray,
+                  row_thread: np.ndarray) -> np.ndarray | None:
+        """The matrix-free part's dF/dx on the rows of some threads, for the ring preconditioner.
+
+        ``frames`` (n_t, 3, 3): each thread's frame (radial, tangential,
+        axial) in global axes; ``relative[d]`` = R_t^T R_{t+d}; ``row_thread``
+        (n_t,) bool marks the threads whose rows to take. Returns (n_t, 3 N_t,
+        3 N_t) in N/m: block d sums R_t^T (dF_t/dx_{t+d}) R_{t+d} over the
+        marked threads t, positions along the threads indexing the rows and
+        columns (pairs with the spider add to block 0's diagonal only).
+        None (default): the term cannot, and the ring preconditioner refuses.
+        """
+        return None
+
     def accept_step(self, q_new: np.ndarray, step: StepContext) -> None:
         """Called once when a step is accepted (commit internal state)."""
 

@@ -95,18 +95,28 @@ class Scene:
         return np.concatenate(([0], np.arange(first, first + self.nodes_per_thread)))
 
 
-def thread_layout(count: int, spacing: float, direction: np.ndarray) -> np.ndarray:
-    """Horizontal offsets (count, 3) of the threads: a regular polygon of side ``spacing``."""
+def thread_frames(count: int, direction: np.ndarray) -> np.ndarray:
+    """Each thread's start frame (count, 3, 3): columns radial, tangential and along ``direction``.
+
+    Thread t sits at angle 2 pi t / count on the polygon of :func:`thread_layout`.
+    """
     d = direction / np.linalg.norm(direction)
     helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     u = np.cross(d, helper)
     u /= np.linalg.norm(u)
     w = np.cross(d, u)
+    angle = 2.0 * np.pi * np.arange(count) / count
+    radial = np.cos(angle)[:, None] * u + np.sin(angle)[:, None] * w
+    tangential = -np.sin(angle)[:, None] * u + np.cos(angle)[:, None] * w
+    return np.stack([radial, tangential, np.broadcast_to(d, radial.shape)], axis=2)
+
+
+def thread_layout(count: int, spacing: float, direction: np.ndarray) -> np.ndarray:
+    """Horizontal offsets (count, 3) of the threads: a regular polygon of side ``spacing``."""
     if count == 1:
         return np.zeros((1, 3))
     radius = spacing / (2.0 * np.sin(np.pi / count))
-    angle = 2.0 * np.pi * np.arange(count) / count
-    return radius * (np.cos(angle)[:, None] * u + np.sin(angle)[:, None] * w)
+    return radius * thread_frames(count, direction)[:, :, 0]
 
 
 def node_charges(case: Case, n_threads: int, n_per: int, voronoi: np.ndarray) -> np.ndarray:

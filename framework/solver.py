@@ -16,6 +16,11 @@ terms mark with ``lean_dropped`` (Coulomb's near pairs between threads) stay
 in the operator but leave the LU. With ``solver.fallback`` a run's first step
 and any solve whose GMRES fails on the lean LU go on with the full one, the
 latter while the full LU costs at most ``solver.fallback_max_cost`` lean ones.
+``solver.preconditioner = "ring"`` starts a run on the ring preconditioner
+(``gossamer.ring``: block-circulant over the threads, exact while the
+threads stand on their start polygon) and leaves it for the lean LU for
+good at the first solve whose GMRES fails on it or needs more than
+``solver.ring_max_linear`` iterations per Newton iteration.
 
 PETSc options come from ``[solver.petsc]`` (nested tables are joined with
 ``_``) and from the command line under the prefix ``gossamer_``; the command
@@ -33,6 +38,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from .errors import CaseError
+from .ring import RingPreconditioner
 
 
 def init_petsc(argv=None):
@@ -143,7 +149,7 @@ class NewtonSolver:
         # COO values of the lean preconditioner, as indices (a take is 3x faster than a mask).
         self.lean_index = None
         self.P_lean = None
-        if keep is not None and solver_config["preconditioner"] == "lean":
+        if keep is not None and solver_config["preconditioner"] in ("lean", "ring"):
             self.lean_index = np.flatnonzero(keep)
             self.P_lean = self.coo_matrix(assembler.coo_rows[self.lean_index], assembler.coo_cols[self.lean_index])
         self.fallback = solver_config["fallback"]
@@ -154,6 +160,13 @@ class NewtonSolver:
         self.lean_active = self.P_lean is not None
         P = self.P_lean if self.lean_active else self.J
         self.snes, self.options = self.build_snes(P)
+        self.ring = self.snes_ring = self.options_ring = None
+        self.ring_active = self.ring_in_use = False
+        self.ring_max_linear = solver_config["ring_max_linear"]
+        if solver_config["preconditioner"] == "ring" and self.operator is not None:
+            self.ring = RingPreconditioner(assembler)
+            self.ring_active = True
+            self.snes_ring, self.options_ring = self.build_snes(self.J, ring=True)
         self.snes_full = self.options_full = None  # built when first needed (first step, fallback)
         if not self.lean_active:
             self.snes_full, self.options_full = self.snes, self.options
@@ -194,8 +207,11 @@ class NewtonSolver:
         M.setPreallocationCOO(rows.astype(PETSc.IntType), cols.astype(PETSc.IntType))
         return M
 
-    def build_snes(self, P):
-        """A SNES on this solver's function with preconditioner matrix P; (snes, its options)."""
+    def build_snes(self, P, ring: bool = False):
+        """A SNES on this solver's function with preconditioner matrix P; (snes, its options).
+
+        With ``ring``, GMRES is preconditioned by the ring preconditioner (a PETSc python PC) and P unused.
+        """
         PETSc, assembler = self.PETSc, self.assembler
         snes = PETSc.SNES().create(comm=PETSc.COMM_SELF)
         snes.setOptionsPrefix(PREFIX)
@@ -217,7 +233,7 @@ class NewtonSolver:
             # single-precision action (1e-7 of J d) cannot stall as it did the preconditioned one.
             defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-4", "ksp_max_it": "100",
                              "ksp_gmres_restart": "100", "ksp_pc_side": "right"})
-        if "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
+        if not ring and "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
                 PREFIX + "pc_factor_mat_ordering_type"):
             lean = P is self.P_lean
             keep = self.lean_index if lean else slice(None)
@@ -232,6 +248,10 @@ class NewtonSolver:
             raise CaseError(assembler.scene.case_source, "solver.petsc",
                             f"PETSc refused the solver options (PETSc error {error.ierr})",
                             "check the option names and values (gossamer run CASE -gossamer_help lists them)") from None
+        if ring:
+            pc = snes.getKSP().getPC()
+            pc.setType(PETSc.PC.Type.PYTHON)
+            pc.setPythonContext(RingContext(self))
         if self.operator is not None:
             self.action_rtol = ACTION_SHARE * snes.getKSP().getTolerances()[0]
         return snes, defaults
@@ -288,7 +308,9 @@ class NewtonSolver:
         insert = self.PETSc.InsertMode.INSERT_VALUES
         self.J.setValuesCOO(values, addv=insert)
         self.J.assemble()
-        if self.lean_active:
+        if self.ring_in_use:
+            self.ring.build(values, self.assembler.full_state(x.getArray(readonly=True), self.q_old))
+        elif self.lean_active:
             self.P_lean.setValuesCOO(values.take(self.lean_index), addv=insert)
             self.P_lean.assemble()
         if self.operator is not None:
@@ -325,10 +347,15 @@ class NewtonSolver:
         self.stol_now = self.stol * max(1.0, np.abs(positions).max() / self.assembler.scene.reference_length)
         free = self.assembler.free
         self.x.setArray(guess[free] - step.q_old[free])
-        # With the fallback a run's first step, where the threads fly apart from rest, takes the full LU.
-        self.lean_active = self.P_lean is not None and (step.t_old > 0.0 or not self.fallback)
+        # With the fallback a run's first step, where the threads fly apart from rest, takes the full LU
+        # (the ring, where chosen, is exact there).
+        self.lean_active = self.P_lean is not None and (step.t_old > 0.0 or not self.fallback or self.ring_active)
+        self.ring_in_use = self.ring_active
         iterations, linear_iterations, fallback = 0, 0, False
-        snes, options = (self.snes, self.options) if self.lean_active else self.full_snes()
+        if self.ring_in_use:
+            snes, options = self.snes_ring, self.options_ring
+        else:
+            snes, options = (self.snes, self.options) if self.lean_active else self.full_snes()
         while True:
             with ScopedOptions(self.PETSc, options):
                 snes.solve(None, self.x)
@@ -336,6 +363,19 @@ class NewtonSolver:
             iterations += snes.getIterationNumber()
             linear_iterations += snes.getLinearSolveIterations()
             linear_failure = reason == self.PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
+            if self.ring_in_use:
+                per_newton = snes.getLinearSolveIterations() / max(1, snes.getIterationNumber())
+                if not linear_failure and per_newton <= self.ring_max_linear:
+                    break
+                # The threads have left the ring's symmetry: the lean LU from here on.
+                self.ring_active = self.ring_in_use = False
+                if not linear_failure:
+                    break
+                snes, options = self.snes, self.options
+                if not np.all(np.isfinite(self.x.getArray(readonly=True))):
+                    self.x.setArray(guess[free] - step.q_old[free])
+                self._cached = None
+                continue
             if not (self.lean_active and self.fallback_pays and linear_failure):
                 break
             # GMRES failed on the lean preconditioner: go on from the last iterate with the full one.
@@ -357,9 +397,19 @@ class NewtonSolver:
         return q, result
 
     def destroy(self):
-        extra = [m for m in (self.snes_full, self.P_lean) if m is not None and m is not self.snes]
+        extra = [m for m in (self.snes_full, self.snes_ring, self.P_lean) if m is not None and m is not self.snes]
         for obj in [self.snes, self.J, self.x, self.f, *extra] + ([self.A] if self.operator else []):
             obj.destroy()
+
+
+class RingContext:
+    """PETSc python-PC context: y = P^-1 x with the solver's ring preconditioner (built in ``_jacobian``)."""
+
+    def __init__(self, solver: NewtonSolver):
+        self.solver = solver
+
+    def apply(self, pc, x, y):
+        y.setArray(self.solver.ring.solve(x.getArray(readonly=True)))
 
 
 class JacobianOperator:

@@ -14,7 +14,8 @@ from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
 from gossamer.vector_width import wide_vectors
 
-from .coulomb_kernels import all_pairs_action, all_pairs_forces, far_forces, pair_action, pair_forces
+from .coulomb_kernels import (all_pairs_action, all_pairs_forces, far_forces, pair_action, pair_forces,
+                              ring_far_rows)
 
 # 'auto' keeps every pair in the Jacobian up to this many charged nodes, and this many on one thread:
 # the pairs along a thread fill its band in the LU. Measured (one thread, uniform charge, 1 s):
@@ -274,6 +275,16 @@ class Coulomb(ForceTerm):
                                      *np.ascontiguousarray(d.T), 1.0)
         return [None, total - pair_action(np.ascontiguousarray(x), self.pair_a, self.pair_b, self.qq,
                                           np.ascontiguousarray(d))]
+
+    def ring_rows(self, q, frames, relative, row_thread):
+        """The far pairs' dF/dx on the marked threads' rows in thread frames (:func:`ring_far_rows`)."""
+        if not self.has_action:
+            return None
+        n_per = self.scene.nodes_per_thread
+        out = np.zeros((frames.shape[0], 3 * n_per, 3 * n_per))
+        x = np.ascontiguousarray(self.scene.positions(q)[self.nodes])
+        return ring_far_rows(x, self.charge, self.thread, self.along, self.near_same, self.near_across,
+                             self.adjacent, self.spider_layers, self.k_e, row_thread, frames, relative, out)
 
 
 def single_precision_action(x, charge, k_e, d):

@@ -249,3 +249,85 @@ def pair_action(x, a, b, qq, d):
         y[k, 1] -= y1
         y[k, 2] -= y2
     return y
+
+
+@njit(**FAST)
+def ring_far_rows(x, charge, thread, along, near_same, near_across, adjacent, spider_layers, k_e,
+                  row_thread, frames, c_rel, out):
+    """dF/dx of the far pairs on the rows of some threads, in thread frames, summed into circulant blocks.
+
+    For each node i on a thread t with ``row_thread[t]`` and each node k of
+    another or the same thread that is not near i, with d = (thread_k - t)
+    mod n_t and R_t = ``frames[t]`` (thread frame to global; ``c_rel[d]``
+    = R_t^T R_{t+d}):
+        out[0][3 a_i:, 3 a_i:] += R_t^T K R_t,   out[d][3 a_i:, 3 a_k:] -= R_t^T K R_{t+d},
+    with K = dF_i/dx_i (module docstring) and a the position along a thread.
+    Pairs with the spider (thread -1) add their K to out[0] only.
+    out: (n_t, 3 n_per, 3 n_per), N/m.
+    """
+    n = x.shape[0]
+    n_t = frames.shape[0]
+    for i in range(n):
+        t = thread[i]
+        if t < 0 or not row_thread[t]:
+            continue
+        ri = 3 * along[i]
+        f00, f10, f20 = frames[t, 0, 0], frames[t, 1, 0], frames[t, 2, 0]
+        f01, f11, f21 = frames[t, 0, 1], frames[t, 1, 1], frames[t, 2, 1]
+        f02, f12, f22 = frames[t, 0, 2], frames[t, 1, 2], frames[t, 2, 2]
+        diag = np.zeros((3, 3))
+        s_last = -1
+        d = 0
+        block = out[0]
+        g00 = g10 = g20 = g01 = g11 = g21 = g02 = g12 = g22 = 0.0
+        e00 = e01 = e02 = e10 = e11 = e12 = e20 = e21 = e22 = 0.0
+        for k in range(n):
+            if k == i or is_near(thread, along, i, k, near_same, near_across, adjacent, spider_layers):
+                continue
+            rx, ry, rz = x[i, 0] - x[k, 0], x[i, 1] - x[k, 1], x[i, 2] - x[k, 2]
+            inv2 = 1.0 / (rx * rx + ry * ry + rz * rz)
+            c3 = k_e * charge[i] * charge[k] * inv2 * np.sqrt(inv2)
+            c5 = 3.0 * c3 * inv2
+            u0 = f00 * rx + f10 * ry + f20 * rz
+            u1 = f01 * rx + f11 * ry + f21 * rz
+            u2 = f02 * rx + f12 * ry + f22 * rz
+            diag[0, 0] += c3 - c5 * u0 * u0
+            diag[0, 1] -= c5 * u0 * u1
+            diag[0, 2] -= c5 * u0 * u2
+            diag[1, 1] += c3 - c5 * u1 * u1
+            diag[1, 2] -= c5 * u1 * u2
+            diag[2, 2] += c3 - c5 * u2 * u2
+            s = thread[k]
+            if s < 0:
+                continue
+            if s != s_last:
+                s_last = s
+                d = s - t
+                if d < 0:
+                    d += n_t
+                block = out[d]
+                g00, g10, g20 = frames[s, 0, 0], frames[s, 1, 0], frames[s, 2, 0]
+                g01, g11, g21 = frames[s, 0, 1], frames[s, 1, 1], frames[s, 2, 1]
+                g02, g12, g22 = frames[s, 0, 2], frames[s, 1, 2], frames[s, 2, 2]
+                e00, e01, e02 = c_rel[d, 0, 0], c_rel[d, 0, 1], c_rel[d, 0, 2]
+                e10, e11, e12 = c_rel[d, 1, 0], c_rel[d, 1, 1], c_rel[d, 1, 2]
+                e20, e21, e22 = c_rel[d, 2, 0], c_rel[d, 2, 1], c_rel[d, 2, 2]
+            w0 = g00 * rx + g10 * ry + g20 * rz
+            w1 = g01 * rx + g11 * ry + g21 * rz
+            w2 = g02 * rx + g12 * ry + g22 * rz
+            rk = 3 * along[k]
+            c0, c1, c2 = c5 * u0, c5 * u1, c5 * u2
+            block[ri, rk] -= c3 * e00 - c0 * w0
+            block[ri, rk + 1] -= c3 * e01 - c0 * w1
+            block[ri, rk + 2] -= c3 * e02 - c0 * w2
+            block[ri + 1, rk] -= c3 * e10 - c1 * w0
+            block[ri + 1, rk + 1] -= c3 * e11 - c1 * w1
+            block[ri + 1, rk + 2] -= c3 * e12 - c1 * w2
+            block[ri + 2, rk] -= c3 * e20 - c2 * w0
+            block[ri + 2, rk + 1] -= c3 * e21 - c2 * w1
+            block[ri + 2, rk + 2] -= c3 * e22 - c2 * w2
+        diag[1, 0], diag[2, 0], diag[2, 1] = diag[0, 1], diag[0, 2], diag[1, 2]
+        for a in range(3):
+            for b in range(3):
+                out[0, ri + a, ri + b] += diag[a, b]
+    return out

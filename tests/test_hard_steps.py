@@ -162,3 +162,15 @@ def test_dof_labels_name_node_thread_layer_and_twist(marched):
     assert dof_label(scene, 1) == "node 0 (spider) y"
     edge = scene.nodes_per_thread + 3                   # thread 1's fourth edge
     assert dof_label(scene, 3 * scene.n_nodes + edge) == f"twist of edge {edge} (thread 1, layer 3)"
+
+
+def test_step_systems_try_the_ring_preconditioner(marched):
+    # Two threads keep their mirror symmetry from rest, so the ring holds the whole Jacobian and GMRES
+    # on it converges at once; the lean LU misses the pairs between the threads.
+    sim, state = marched
+    rows = step_systems(sim, state, 1e-3, newton=2, ring=True, echo=lambda _: None)
+    for row in rows:
+        solves = {s["preconditioner"]: s for s in row["solves"]}
+        assert set(solves) == {"lean", "ring"}
+        assert solves["ring"]["relative_residual"] < 1e-3
+        assert solves["ring"]["gmres"] <= 2 < solves["lean"]["gmres"]
