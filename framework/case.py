@@ -127,7 +127,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                               "the block-circulant ring preconditioner (exact while the threads keep their start "
                               "polygon's symmetry) and goes on with lean", None, ("lean", "full", "ring")),
         "ring_max_linear": Key("float", 10.0, "-", "ring: leave it for the lean LU after a solve with more GMRES "
-                               "iterations per Newton iteration than this", positive),
+                               "iterations per Newton iteration than this, or one whose GMRES needs more than 3 "
+                               "times this for one Newton system (that solve goes on with the lean LU)", positive),
         "fallback": Key("bool", True, "-", "lean: solve a run's first step on the full LU and go on with it where "
                         "GMRES fails on the lean one; false: lean always, a failed solve rejects the step"),
         "fallback_max_cost": Key("float", 100.0, "-", "fallback: after the first step, solves fall back only while "

@@ -14,9 +14,9 @@ at the cost of n_t/2 + 1 dense LUs instead of an LU 40 times the lean one's.
 Built from the COO part averaged over all threads (T. Chan's optimal
 circulant approximation: exact for a symmetric state, the nearest
 block-circulant matrix in Frobenius norm otherwise) plus the matrix-free
-terms' rows (``ForceTerm.ring_rows``) averaged over ``sample`` threads. The
-spider, which couples to every thread, is eliminated exactly by its Schur
-complement (3 x 3). Units: the assembler's scaled Jacobian (dimensionless).
+terms' rows (``ForceTerm.ring_rows``) averaged over ``sample`` (2) evenly
+spaced threads. The spider, which couples to every thread, is eliminated
+exactly by its Schur complement (3 x 3). Units: the assembler's scaled Jacobian (dimensionless).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import scipy.fft
 import scipy.linalg as sla
 from numba import njit
 
-from .errors import PluginError
+from .errors import CaseError, PluginError
 from .scene import thread_frames
 
 
@@ -63,7 +63,7 @@ def average_coo(rows_thread, rows_local, rows_comp, cols_thread, cols_local, col
 class RingPreconditioner:
     """Block-circulant preconditioner over the threads, the spider by its Schur complement."""
 
-    def __init__(self, assembler, sample: int = 8):
+    def __init__(self, assembler, sample: int = 2):
         scene = assembler.scene
         self.assembler = assembler
         n_t, n_per = scene.n_threads, scene.nodes_per_thread
@@ -80,8 +80,9 @@ class RingPreconditioner:
         thread_dofs = np.concatenate([positions, twists], axis=1)          # (n_t, m) global DOFs
         self.thread_free = assembler.free_index[thread_dofs]
         if (self.thread_free < 0).any():
-            raise PluginError("the ring preconditioner needs every thread DOF free; this scene fixes some. "
-                              "Fix: use solver.preconditioner = \"lean\"")
+            raise CaseError(scene.case_source, "solver.preconditioner",
+                            "the ring preconditioner needs every thread DOF free, and [constraints] fixes some",
+                            "use preconditioner = \"lean\", or fix only the spider (node 0)")
         self.spider_free = assembler.free_index[np.arange(3)]
         self.spider_free = self.spider_free[self.spider_free >= 0]
 

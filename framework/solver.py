@@ -19,8 +19,9 @@ latter while the full LU costs at most ``solver.fallback_max_cost`` lean ones.
 ``solver.preconditioner = "ring"`` starts a run on the ring preconditioner
 (``gossamer.ring``: block-circulant over the threads, exact while the
 threads stand on their start polygon) and leaves it for the lean LU for
-good at the first solve whose GMRES fails on it or needs more than
-``solver.ring_max_linear`` iterations per Newton iteration.
+good at the first solve whose GMRES fails on it (at most 3
+``solver.ring_max_linear`` iterations per Newton system) or needs more than
+``ring_max_linear`` iterations per Newton iteration.
 
 PETSc options come from ``[solver.petsc]`` (nested tables are joined with
 ``_``) and from the command line under the prefix ``gossamer_``; the command
@@ -57,6 +58,7 @@ def init_petsc(argv=None):
 PREFIX = "gossamer_"
 ACTION_SHARE = 0.1  # the matrix-free action's accepted relative error, as a share of GMRES's rtol
 ORDERINGS = ("nd", "rcm")  # LU orderings tried on each pattern (see NewtonSolver.cheapest_ordering)
+RING_GMRES_CAP = 3.0  # ring: GMRES iterations per Newton system at most, in units of ring_max_linear
 
 
 def flatten_options(table: dict, parent: str = "") -> dict[str, str]:
@@ -157,12 +159,12 @@ class NewtonSolver:
         self.factor_work = {}  # "lean"/"full": counted LU multiply-adds of the ordering taken (if counted)
         self.given = flatten_options(solver_config.get("petsc", {}))
         self.line_search = solver_config["line_search"]
+        self.ring_max_linear = solver_config["ring_max_linear"]
         self.lean_active = self.P_lean is not None
         P = self.P_lean if self.lean_active else self.J
         self.snes, self.options = self.build_snes(P)
         self.ring = self.snes_ring = self.options_ring = None
         self.ring_active = self.ring_in_use = False
-        self.ring_max_linear = solver_config["ring_max_linear"]
         if solver_config["preconditioner"] == "ring" and self.operator is not None:
             self.ring = RingPreconditioner(assembler)
             self.ring_active = True
@@ -240,6 +242,9 @@ class NewtonSolver:
             defaults["pc_factor_mat_ordering_type"] = self.cheapest_ordering(
                 assembler.coo_rows[keep], assembler.coo_cols[keep])
             self.factor_work["lean" if lean else "full"] = min(self.factor_flops.values())
+        if ring:
+            # A solve the ring cannot carry ends early and goes on with the lean LU.
+            defaults["ksp_max_it"] = str(max(1, int(np.ceil(RING_GMRES_CAP * self.ring_max_linear))))
         defaults.update(self.given)
         try:
             with ScopedOptions(PETSc, defaults):
@@ -372,18 +377,14 @@ class NewtonSolver:
                 if not linear_failure:
                     break
                 snes, options = self.snes, self.options
-                if not np.all(np.isfinite(self.x.getArray(readonly=True))):
-                    self.x.setArray(guess[free] - step.q_old[free])
-                self._cached = None
+                self.go_on_from_last_iterate(guess, step)
                 continue
             if not (self.lean_active and self.fallback_pays and linear_failure):
                 break
             # GMRES failed on the lean preconditioner: go on from the last iterate with the full one.
             self.lean_active, fallback = False, True
             snes, options = self.full_snes()
-            if not np.all(np.isfinite(self.x.getArray(readonly=True))):
-                self.x.setArray(guess[free] - step.q_old[free])
-            self._cached = None
+            self.go_on_from_last_iterate(guess, step)
         result = SolveResult(
             converged=reason > 0 and self._error is None,
             iterations=iterations,
@@ -395,6 +396,13 @@ class NewtonSolver:
         )
         q = self.assembler.full_state(self.x.getArray(readonly=True), step.q_old)
         return q, result
+
+    def go_on_from_last_iterate(self, guess: np.ndarray, step) -> None:
+        """Before a solve goes on with another preconditioner: its last iterate, or the guess where not finite."""
+        free = self.assembler.free
+        if not np.all(np.isfinite(self.x.getArray(readonly=True))):
+            self.x.setArray(guess[free] - step.q_old[free])
+        self._cached = None
 
     def destroy(self):
         extra = [m for m in (self.snes_full, self.snes_ring, self.P_lean) if m is not None and m is not self.snes]

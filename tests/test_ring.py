@@ -151,6 +151,7 @@ def test_ring_and_lean_runs_reach_the_same_states():
 def test_the_run_leaves_the_ring_for_the_lean_lu_for_good():
     sim, summary = run("ring", ring_max_linear=0.5)         # one GMRES per Newton iteration is too many
     assert not sim.solver.ring_active and sim.solver.snes_ring is not None
+    assert sim.solver.options_ring["ksp_max_it"] == "2"                # GMRES on the ring: ceil(3 x 0.5)
     lean_sim, _ = run("lean")
     n3 = 3 * sim.scene.n_nodes
     assert np.max(np.abs(sim.integrator.q[:n3] - lean_sim.integrator.q[:n3])) < 1e-6
@@ -161,3 +162,25 @@ def test_ring_is_a_valid_choice_and_a_bad_one_names_it():
 
     with pytest.raises(CaseError, match="ring"):
         case_from_dict(raw_case("circulant"))
+
+
+def test_a_fixed_thread_dof_refuses_the_ring_by_name(tmp_path):
+    from gossamer import CaseError
+
+    raw = raw_case("ring")
+    raw["constraints"] = {"fixed_twist": [0]}
+    with pytest.raises(CaseError, match=r"\[solver.preconditioner\] the ring preconditioner needs every thread DOF"):
+        Simulation(case_from_dict(raw), tmp_path / "out", echo=False)
+    assert not (tmp_path / "out").exists()                  # refused before anything is written
+
+
+def test_a_solve_the_ring_cannot_carry_goes_on_with_the_lean_lu():
+    sim = Simulation(case_from_dict(raw_case("ring", ring_max_linear=1.0)), echo=False)
+    sim.solver.ring.solve = lambda r: r.copy()              # no preconditioning: GMRES stops at its cap of 3
+    first, _ = sim.integrator.advance(1.0)
+    assert first.accepted and first.linear_iterations >= 3 and not sim.solver.ring_active
+    summary = sim.run()
+    assert summary["status"] == "finished", summary["message"]
+    lean_sim, lean = run("lean")
+    n3 = 3 * sim.scene.n_nodes
+    assert np.max(np.abs(sim.integrator.q[:n3] - lean_sim.integrator.q[:n3])) < 1e-6
