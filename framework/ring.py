@@ -24,6 +24,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft
 import scipy.linalg as sla
+import scipy.sparse as sp
 from numba import njit
 
 from .errors import CaseError, PluginError
@@ -103,18 +104,13 @@ class RingPreconditioner:
         self.modes = n_t // 2 + 1
         self.lu = None
 
-    def rotate_in(self, z: np.ndarray) -> np.ndarray:
-        """Thread parts (n_t, m, ...) from global axes into the thread frames (a copy)."""
+    def rotate(self, z: np.ndarray, into_frames: bool = True) -> np.ndarray:
+        """Thread parts (n_t, m, k) from global axes into the thread frames (R_t^T), or back (R_t); a copy."""
         z = z.copy()
-        p = z[:, : 3 * self.n_per].reshape(self.n_t, self.n_per, 3, -1)
-        z[:, : 3 * self.n_per] = np.einsum("tba,tjbk->tjak", self.frames, p).reshape(z[:, : 3 * self.n_per].shape)
-        return z
-
-    def rotate_out(self, z: np.ndarray) -> np.ndarray:
-        """Inverse of :meth:`rotate_in`."""
-        z = z.copy()
-        p = z[:, : 3 * self.n_per].reshape(self.n_t, self.n_per, 3, -1)
-        z[:, : 3 * self.n_per] = np.einsum("tab,tjbk->tjak", self.frames, p).reshape(z[:, : 3 * self.n_per].shape)
+        positions = z[:, : 3 * self.n_per]
+        p = positions.reshape(self.n_t, self.n_per, 3, -1)
+        subscripts = "tba,tjbk->tjak" if into_frames else "tab,tjbk->tjak"
+        z[:, : 3 * self.n_per] = np.einsum(subscripts, self.frames, p).reshape(positions.shape)
         return z
 
     def build(self, values: np.ndarray, q: np.ndarray) -> None:
@@ -135,23 +131,13 @@ class RingPreconditioner:
         s = self.spider_free.size
         self.schur = None
         if s:
-            index = np.full(a.n_free, -1)
-            index[self.spider_free] = np.arange(s)
-            B = np.zeros((a.n_free, s))
-            E = np.zeros((s, a.n_free))
-            D = np.zeros((s, s))
-            v = values[self.spider_entries]
-            rows, cols = self.spider_rows, self.spider_cols
-            row_s, col_s = index[rows] >= 0, index[cols] >= 0
-            only_col, only_row, both = col_s & ~row_s, row_s & ~col_s, row_s & col_s
-            if only_col.any():
-                np.add.at(B, (rows[only_col], index[cols[only_col]]), v[only_col])
-            if only_row.any():
-                np.add.at(E, (index[rows[only_row]], cols[only_row]), v[only_row])
-            if both.any():
-                np.add.at(D, (index[rows[both]], index[cols[both]]), v[both])
-            self.B = self.rotate_in(B[self.thread_free])                       # (n_t, m, s)
-            self.E = self.rotate_in(E.T[self.thread_free])                     # (n_t, m, s): (E L)^T
+            spider = sp.csr_matrix((values[self.spider_entries], (self.spider_rows, self.spider_cols)),
+                                   shape=(a.n_free, a.n_free))          # the spider's rows and columns
+            B = spider[:, self.spider_free].toarray()
+            E = spider[self.spider_free].toarray()
+            D = E[:, self.spider_free]
+            self.B = self.rotate(B[self.thread_free])                           # (n_t, m, s)
+            self.E = self.rotate(E.T[self.thread_free])                         # (n_t, m, s): (E L)^T
             self.Z = self.circulant_solve(self.B)
             self.schur = np.linalg.inv(D - np.einsum("tmr,tmc->rc", self.E, self.Z))
 
@@ -166,11 +152,11 @@ class RingPreconditioner:
 
     def solve(self, r: np.ndarray) -> np.ndarray:
         """P^-1 r for a free-DOF vector r."""
-        y = self.circulant_solve(self.rotate_in(r[self.thread_free][:, :, None]))
+        y = self.circulant_solve(self.rotate(r[self.thread_free][:, :, None]))
         x = np.empty_like(r)
         if self.schur is not None:
             s = self.schur @ (r[self.spider_free] - np.einsum("tmr,tmk->r", self.E, y))
             y = y - self.Z @ s[:, None]
             x[self.spider_free] = s
-        x[self.thread_free] = self.rotate_out(y)[:, :, 0]
+        x[self.thread_free] = self.rotate(y, into_frames=False)[:, :, 0]
         return x

@@ -253,12 +253,12 @@ def pair_action(x, a, b, qq, d):
 
 @njit(**FAST)
 def ring_far_rows(x, charge, thread, along, near_same, near_across, adjacent, spider_layers, k_e,
-                  row_thread, frames, c_rel, out):
+                  row_thread, frames, relative, out):
     """dF/dx of the far pairs on the rows of some threads, in thread frames, summed into circulant blocks.
 
     For each node i on a thread t with ``row_thread[t]`` and each node k of
     another or the same thread that is not near i, with d = (thread_k - t)
-    mod n_t and R_t = ``frames[t]`` (thread frame to global; ``c_rel[d]``
+    mod n_t and R_t = ``frames[t]`` (thread frame to global; ``relative[d]``
     = R_t^T R_{t+d}):
         out[0][3 a_i:, 3 a_i:] += R_t^T K R_t,   out[d][3 a_i:, 3 a_k:] -= R_t^T K R_{t+d},
     with K = dF_i/dx_i (module docstring) and a the position along a thread.
@@ -309,9 +309,9 @@ def ring_far_rows(x, charge, thread, along, near_same, near_across, adjacent, sp
                 g00, g10, g20 = frames[s, 0, 0], frames[s, 1, 0], frames[s, 2, 0]
                 g01, g11, g21 = frames[s, 0, 1], frames[s, 1, 1], frames[s, 2, 1]
                 g02, g12, g22 = frames[s, 0, 2], frames[s, 1, 2], frames[s, 2, 2]
-                e00, e01, e02 = c_rel[d, 0, 0], c_rel[d, 0, 1], c_rel[d, 0, 2]
-                e10, e11, e12 = c_rel[d, 1, 0], c_rel[d, 1, 1], c_rel[d, 1, 2]
-                e20, e21, e22 = c_rel[d, 2, 0], c_rel[d, 2, 1], c_rel[d, 2, 2]
+                e00, e01, e02 = relative[d, 0, 0], relative[d, 0, 1], relative[d, 0, 2]
+                e10, e11, e12 = relative[d, 1, 0], relative[d, 1, 1], relative[d, 1, 2]
+                e20, e21, e22 = relative[d, 2, 0], relative[d, 2, 1], relative[d, 2, 2]
             w0 = g00 * rx + g10 * ry + g20 * rz
             w1 = g01 * rx + g11 * ry + g21 * rz
             w2 = g02 * rx + g12 * ry + g22 * rz
