@@ -1,14 +1,14 @@
 """Cost of the pieces of one Newton iteration of a benchmark scene, at its start state.
 
-    .venv/bin/python benchmarks/components.py S100u [--set KEY=VALUE ...]
+    .venv/bin/python benchmarks/components.py S100u [--ring] [--set KEY=VALUE ...]
 
 Prints the set-up time (scene, terms, pattern, LU ordering), each force term's
 evaluation with its Jacobian, the whole residual and Jacobian, one LU
 factorisation of the sparse part and, for Newton-Krylov, of the lean
 preconditioner's part, one matrix-free Jacobian action (uniform charge above
 100 charged nodes or 25 on a thread), exact and at the accuracy GMRES asks
-for, and the peak memory. One core; no time
-step is taken, so even S100u answers in about two minutes.
+for, and the peak memory; with ``--ring``, the ring preconditioner's build
+and solve. One core; no time step is taken, so even S100u answers in about two minutes.
 """
 
 from __future__ import annotations
@@ -40,10 +40,28 @@ def peak_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def ring_pieces(assembler, values: np.ndarray, q: np.ndarray, repeats: int) -> None:
+    """The ring preconditioner at q: build and solve times, and the memory numpy allocates for it (tracemalloc)."""
+    import tracemalloc
+
+    from gossamer.ring import RingPreconditioner
+
+    tracemalloc.start()
+    ring = RingPreconditioner(assembler)
+    ring.build(values, q)
+    held, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    print(f"  {'ring build':20s} {best_ms(lambda: ring.build(values, q), repeats):9.2f} ms ({ring.modes} blocks of "
+          f"{ring.m} x {ring.m}; allocated {peak / 2**20:.0f} MB at the peak, {held / 2**20:.0f} MB held)")
+    r = np.random.default_rng(0).standard_normal(assembler.n_free)
+    print(f"  {'ring solve':20s} {best_ms(lambda: ring.solve(r), repeats):9.2f} ms")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="benchmarks/components.py")
     parser.add_argument("scene")
     parser.add_argument("--set", action="append", default=[])
+    parser.add_argument("--ring", action="store_true", help="also the ring preconditioner's build and solve")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
 
@@ -68,6 +86,8 @@ def main(argv=None) -> int:
     ms = best_ms(lambda: assembler.residual_and_jacobian(q, step), args.repeats)
     print(f"  {'residual + Jacobian':20s} {ms:9.2f} ms")
     _, values = assembler.residual_and_jacobian(q, step)
+    if args.ring:
+        ring_pieces(assembler, values, q, args.repeats)
     insert = PETSc.InsertMode.INSERT_VALUES
     solver.J.setValuesCOO(values, addv=insert)
     solver.J.assemble()

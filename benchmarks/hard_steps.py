@@ -127,8 +127,11 @@ def spider_block(sim, q: np.ndarray, layers: int) -> sp.csr_matrix:
     along = (node - 1) % scene.nodes_per_thread
     nodes, along = node[along < layers], along[along < layers]
     a, b = np.triu_indices(nodes.size, k=1)
-    in_lean = np.maximum(along[a], along[b]) < getattr(coulomb_term(sim), "spider_layers", 0)
-    cross = (scene.node_thread[nodes[a]] != scene.node_thread[nodes[b]]) & ~in_lean
+    from gossamer_plugins.coulomb_kernels import in_spider_crowd
+
+    thread = scene.node_thread[nodes]
+    in_lean = in_spider_crowd(thread[a], along[a], thread[b], along[b], getattr(coulomb_term(sim), "spider_layers", 0))
+    cross = (thread[a] != thread[b]) & ~in_lean
     return pairs_block(sim, q, nodes[a[cross]], nodes[b[cross]])
 
 

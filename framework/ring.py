@@ -89,7 +89,8 @@ class RingPreconditioner:
 
         # Where each free DOF sits: thread (-1: the spider), index in its thread's block, component.
         n = assembler.n_free
-        thread, local, comp = np.full(n, -1), np.zeros(n, dtype=np.int64), np.full(n, -1)
+        # Narrow types: these are read per COO entry (S100u: 3.9 million), 18 against 48 bytes each.
+        thread, local, comp = np.full(n, -1, np.int32), np.zeros(n, np.int32), np.full(n, -1, np.int8)
         thread[self.thread_free] = np.arange(n_t)[:, None]
         local[self.thread_free] = np.arange(self.m)
         comp[self.thread_free[:, : 3 * n_per]] = np.arange(3 * n_per) % 3
@@ -116,6 +117,7 @@ class RingPreconditioner:
     def build(self, values: np.ndarray, q: np.ndarray) -> None:
         """Factor the ring at state ``q`` from the assembler's COO ``values`` (scaled) and the terms' rows."""
         a, n_t, m, n_per = self.assembler, self.n_t, self.m, self.n_per
+        self.lu = None  # the last build's factors go before this build's arrays come
         blocks = np.zeros((n_t, m, m))
         average_coo(*self.coo_where, values[self.between], self.frames, 1.0 / n_t, blocks)
         row_scale = a.row_scale[a.free[self.thread_free[0, : 3 * n_per]]]
@@ -124,9 +126,15 @@ class RingPreconditioner:
             if rows is None:
                 raise PluginError(f"force term '{term.name}' gives no ring_rows, so the ring preconditioner "
                                   f"cannot hold its matrix-free part. Fix: use solver.preconditioner = \"lean\"")
-            blocks[:, : 3 * n_per, : 3 * n_per] -= rows / (self.row_thread.sum() * row_scale[:, None])
-        modes = np.conj(scipy.fft.rfft(blocks, axis=0))             # C^_k = sum_d C_d exp(+2 pi i d k / n_t)
-        self.lu = [sla.lu_factor(block, check_finite=False) for block in modes]
+            rows /= self.row_thread.sum() * row_scale[:, None]
+            blocks[:, : 3 * n_per, : 3 * n_per] -= rows
+            del rows
+        modes = scipy.fft.rfft(blocks, axis=0)
+        del blocks
+        np.conj(modes, out=modes)                                   # C^_k = sum_d C_d exp(+2 pi i d k / n_t)
+        # Each mode's transpose is Fortran-ordered, so LAPACK factors it in place (no copy): the
+        # factors are of C^_k^T, solved with trans=1 in circulant_solve.
+        self.lu = [sla.lu_factor(block.T, overwrite_a=True, check_finite=False) for block in modes]
 
         s = self.spider_free.size
         self.schur = None
@@ -146,7 +154,7 @@ class RingPreconditioner:
         spectrum = np.fft.fft(rho, axis=0)
         solved = np.empty_like(spectrum)
         for k, lu in enumerate(self.lu):
-            solved[k] = sla.lu_solve(lu, spectrum[k], check_finite=False)
+            solved[k] = sla.lu_solve(lu, spectrum[k], trans=1, check_finite=False)
         solved[self.modes:] = np.conj(solved[1: self.n_t - self.modes + 1][::-1])
         return np.fft.ifft(solved, axis=0).real
 

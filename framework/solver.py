@@ -372,8 +372,9 @@ class NewtonSolver:
                 per_newton = snes.getLinearSolveIterations() / max(1, snes.getIterationNumber())
                 if not linear_failure and per_newton <= self.ring_max_linear:
                     break
-                # The threads have left the ring's symmetry: the lean LU from here on.
+                # The threads have left the ring's symmetry: the lean LU from here on, and the ring's memory freed.
                 self.ring_active = self.ring_in_use = False
+                self.ring = None
                 if not linear_failure:
                     break
                 snes, options = self.snes, self.options

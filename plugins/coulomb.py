@@ -14,8 +14,8 @@ from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
 from gossamer.vector_width import wide_vectors
 
-from .coulomb_kernels import (all_pairs_action, all_pairs_forces, far_forces, pair_action, pair_forces,
-                              ring_far_rows)
+from .coulomb_kernels import (all_pairs_action, all_pairs_forces, far_forces, in_spider_crowd, pair_action,
+                              pair_forces, ring_far_rows)
 
 # 'auto' keeps every pair in the Jacobian up to this many charged nodes, and this many on one thread:
 # the pairs along a thread fill its band in the LU. Measured (one thread, uniform charge, 1 s):
@@ -83,10 +83,10 @@ def near_pairs(thread, along, near_same, near_across, adjacent, spider_layers):
         b = table[t2[:, None], np.arange(n_cols)[None, :] + gap].ravel()
         keep = (a >= 0) & (b >= 0)
         found.append(np.stack([np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])], axis=1))
-    crowd = np.flatnonzero((thread >= 0) & (along < spider_layers))
+    crowd = np.flatnonzero((thread >= 0) & (along < spider_layers))    # candidates for in_spider_crowd
     a, b = np.triu_indices(crowd.size, k=1)
     a, b = crowd[a], crowd[b]
-    found.append(np.stack([a, b], axis=1)[thread[a] != thread[b]])
+    found.append(np.stack([a, b], axis=1)[in_spider_crowd(thread[a], along[a], thread[b], along[b], spider_layers)])
     pairs = np.unique(np.concatenate(found), axis=0)    # rows sorted by (a, b), each pair once
     return pairs
 
@@ -224,7 +224,7 @@ class Coulomb(ForceTerm):
         if index != 0 or not self.has_action:
             return None
         a, b = self.thread[self.pair_a], self.thread[self.pair_b]
-        crowd = (self.along[self.pair_a] < self.spider_layers) & (self.along[self.pair_b] < self.spider_layers)
+        crowd = in_spider_crowd(a, self.along[self.pair_a], b, self.along[self.pair_b], self.spider_layers)
         return (a >= 0) & (b >= 0) & (a != b) & ~crowd
 
     def refuse(self, x, d, i, k, step):

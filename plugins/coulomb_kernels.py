@@ -15,10 +15,22 @@ Units: x in m, charges in C, forces in N, the action in N per unit of d.
 
 import numpy as np
 from numba import njit
+from numba.extending import register_jitable
 
 # Reassociation and fused multiply-adds let the pair loops vectorise; no NaN/Inf assumptions
 # (the closest-pair search starts from inf), and numpy's error model drops the division checks.
 FAST = {"fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}, "error_model": "numpy", "cache": True}
+
+
+@register_jitable
+def in_spider_crowd(thread_i, along_i, thread_k, along_k, layers):
+    """Whether nodes i and k sit on two threads, both among their first ``layers`` positions.
+
+    The crowd at the spider, where every thread starts: its pairs stay in the
+    near block and in the lean preconditioner. Scalars in the compiled
+    kernels, arrays in numpy (``&``, not ``and``).
+    """
+    return (thread_i >= 0) & (thread_k >= 0) & (thread_i != thread_k) & (along_i < layers) & (along_k < layers)
 
 
 @njit(cache=True, inline="always")
@@ -33,7 +45,7 @@ def is_near(thread, along, i, k, near_same, near_across, adjacent, spider_layers
     gap = abs(along[i] - along[k])
     if thread[i] == thread[k]:
         return gap <= near_same
-    if thread[i] >= 0 and thread[k] >= 0 and along[i] < spider_layers and along[k] < spider_layers:
+    if in_spider_crowd(thread[i], along[i], thread[k], along[k], spider_layers):
         return True
     return adjacent[thread[i] + 1, thread[k] + 1] and gap <= near_across
 
