@@ -103,6 +103,15 @@ BUDGET = "benchmark wall budget"
 NUMPY_UP_TO = 10_001  # charged nodes for which the numpy yardstick is measured (S100u and its spider)
 
 
+def scene_simulation(name: str, extra: list[str], t_end: float = 1.0, manager=None):
+    """A Simulation of benchmark scene ``name`` with ``--set`` overrides ``extra``: PETSc started, no output."""
+    from gossamer.simulation import Simulation
+    from gossamer.solver import init_petsc
+
+    init_petsc([])
+    return Simulation(scene_case(name, t_end, extra), None, manager=manager, echo=False)
+
+
 def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = None) -> dict:
     """Run one scene in this process; the row of the table.
 
@@ -110,14 +119,11 @@ def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = 
     the row holds what was done up to there (status 'budget', t_end reached).
     """
     from gossamer.plugins import plugin_manager
-    from gossamer.simulation import Simulation
-    from gossamer.solver import init_petsc
 
-    init_petsc([])
     manager = plugin_manager()
     if budget:
         manager.register(wall_budget(budget))
-    sim = Simulation(scene_case(name, t_end, extra), None, manager=manager, echo=False)
+    sim = scene_simulation(name, extra, t_end, manager)
     nodes = sim.scene.charged_nodes
     x0 = sim.scene.positions(sim.scene.q0)[nodes]
     summary = sim.run()

@@ -65,13 +65,11 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)
 
-    from benchmarks.__main__ import scene_case
-    from gossamer.simulation import Simulation
-    from gossamer.solver import init_petsc
+    from benchmarks.__main__ import scene_simulation
 
-    PETSc = init_petsc([])
     t0 = time.perf_counter()
-    sim = Simulation(scene_case(args.scene, 1.0, args.set), None, echo=False)
+    sim = scene_simulation(args.scene, args.set)
+    PETSc = sim.solver.PETSc
     solver, assembler = sim.solver, sim.assembler
     ordering = solver.options["pc_factor_mat_ordering_type"]
     print(f"{args.scene}: {assembler.n_free} unknowns, {assembler.n_values} Jacobian entries; set-up "

@@ -46,12 +46,10 @@ CHUNK = 512  # rows of the crowding table computed at once (CHUNK x n distances)
 
 
 def build(scene_name: str, extra: list[str]):
-    from benchmarks.__main__ import scene_case
-    from gossamer.simulation import Simulation
-    from gossamer.solver import init_petsc
+    """A Simulation of a benchmark scene with ``--set`` overrides (no output directory)."""
+    from benchmarks.__main__ import scene_simulation
 
-    init_petsc([])
-    return Simulation(scene_case(scene_name, 1.0, extra), None, echo=False)
+    return scene_simulation(scene_name, extra)
 
 
 def advance(sim, t_stop: float, budget: float = np.inf, echo=print) -> dict:
@@ -122,13 +120,13 @@ def spider_block(sim, q: np.ndarray, layers: int) -> sp.csr_matrix:
 
     Less the pairs the lean LU holds already (Coulomb's ``spider_layers``).
     """
+    from gossamer_plugins.coulomb_kernels import in_spider_crowd
+
     scene = sim.scene
     node = np.arange(1, scene.n_nodes)
     along = (node - 1) % scene.nodes_per_thread
     nodes, along = node[along < layers], along[along < layers]
     a, b = np.triu_indices(nodes.size, k=1)
-    from gossamer_plugins.coulomb_kernels import in_spider_crowd
-
     thread = scene.node_thread[nodes]
     in_lean = in_spider_crowd(thread[a], along[a], thread[b], along[b], getattr(coulomb_term(sim), "spider_layers", 0))
     cross = (thread[a] != thread[b]) & ~in_lean

@@ -128,7 +128,8 @@ class ForceTerm:
         (n_t,) bool marks the threads whose rows to take. Returns (n_t, 3 N_t,
         3 N_t) in N/m: block d sums R_t^T (dF_t/dx_{t+d}) R_{t+d} over the
         marked threads t, positions along the threads indexing the rows and
-        columns (pairs with the spider add to block 0's diagonal only).
+        columns (pairs with the spider add to block 0's diagonal only); a
+        fresh array, as the ring scales it in place.
         None (default): the term cannot, and the ring preconditioner refuses.
         """
         return None

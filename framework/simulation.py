@@ -286,7 +286,7 @@ class Simulation:
         for term in self.terms:
             arrays.update({f"term.{term.name}.{k}": v for k, v in term.state().items()})
         meta = {"case_id": self.case.case_id, "t": integ.t, "dt": integ.dt,
-                "controller": dict(vars(integ.controller)), "stats": p.stats,
+                "controller": dict(vars(integ.controller)), "solver": self.solver.state(), "stats": p.stats,
                 "next_frame": p.next_frame, "dt_last": p.dt_last,
                 "min_distance": p.shape.min_distance, "min_distance_time": p.shape.min_distance_time,
                 "frames": series.entries if series is not None else [],
@@ -308,6 +308,7 @@ class Simulation:
         integ.t, integ.dt = meta["t"], meta["dt"]
         integ.q, integ.v = arrays["q"].copy(), arrays["v"].copy()
         vars(integ.controller).update(meta["controller"])
+        self.solver.restore(meta.get("solver", {}))
         for term in self.terms:
             prefix = f"term.{term.name}."
             state = {k[len(prefix):]: v for k, v in arrays.items() if k.startswith(prefix)}

@@ -372,9 +372,8 @@ class NewtonSolver:
                 per_newton = snes.getLinearSolveIterations() / max(1, snes.getIterationNumber())
                 if not linear_failure and per_newton <= self.ring_max_linear:
                     break
-                # The threads have left the ring's symmetry: the lean LU from here on, and the ring's memory freed.
-                self.ring_active = self.ring_in_use = False
-                self.ring = None
+                # The threads have left the ring's symmetry: the lean LU from here on.
+                self.leave_ring()
                 if not linear_failure:
                     break
                 snes, options = self.snes, self.options
@@ -397,6 +396,20 @@ class NewtonSolver:
         )
         q = self.assembler.full_state(self.x.getArray(readonly=True), step.q_old)
         return q, result
+
+    def leave_ring(self) -> None:
+        """Take the lean LU for the rest of the run, and free the ring's memory."""
+        self.ring_active = self.ring_in_use = False
+        self.ring = None
+
+    def state(self) -> dict:
+        """What a checkpoint must carry for a resumed run to choose as this one: whether it is still on the ring."""
+        return {"ring_active": self.ring_active}
+
+    def restore(self, state: dict) -> None:
+        """Take up a checkpoint's :meth:`state`; a run that had left the ring does not go back to it."""
+        if self.ring_active and not state.get("ring_active", True):
+            self.leave_ring()
 
     def go_on_from_last_iterate(self, guess: np.ndarray, step) -> None:
         """Before a solve goes on with another preconditioner: its last iterate, or the guess where not finite."""

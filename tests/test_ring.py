@@ -184,3 +184,37 @@ def test_a_solve_the_ring_cannot_carry_goes_on_with_the_lean_lu():
     lean_sim, lean = run("lean")
     n3 = 3 * sim.scene.n_nodes
     assert np.max(np.abs(sim.integrator.q[:n3] - lean_sim.integrator.q[:n3])) < 1e-6
+
+
+def test_a_run_resumed_after_it_left_the_ring_stays_off_it(tmp_path):
+    # The checkpoint carries the choice: resumed, the run is the uninterrupted one bit for bit (on the ring
+    # again, its first solve would differ).
+    from gossamer import hookimpl
+    from gossamer.plugins import plugin_manager
+
+    class Killed(BaseException):
+        pass
+
+    class KillAt:
+        @hookimpl
+        def gossamer_step_done(self, event):
+            if event.t > 0.02:
+                raise Killed
+
+    raw = raw_case("ring", ring_max_linear=0.5)
+    raw["output"].update({"every": 0.01})
+
+    def simulate(out, resume=False, kill=False):
+        manager = plugin_manager(extra_plugins=[KillAt()] if kill else [])
+        sim = Simulation(case_from_dict(raw), out, manager=manager, echo=False)
+        return sim, sim.run(resume=resume)
+
+    reference_sim, reference = simulate(tmp_path / "ref")
+    assert not reference_sim.solver.ring_active
+    with pytest.raises(Killed):
+        simulate(tmp_path / "cut", kill=True)
+    resumed_sim, resumed = simulate(tmp_path / "cut", resume=True)
+    assert resumed["resumed"] and not resumed_sim.solver.ring_active and resumed_sim.solver.ring is None
+    assert resumed["final_position"] == reference["final_position"]
+    assert resumed["newton_iterations"] == reference["newton_iterations"]
+    assert resumed["linear_iterations"] == reference["linear_iterations"]
