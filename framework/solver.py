@@ -57,6 +57,7 @@ def init_petsc(argv=None):
 
 PREFIX = "gossamer_"
 ACTION_SHARE = 0.1  # the matrix-free action's accepted relative error, as a share of GMRES's rtol
+FUSED_LINE_SEARCHES = ("basic", "bt")  # the Jacobian is wanted at the last point the line search evaluates
 ORDERINGS = ("nd", "rcm")  # LU orderings tried on each pattern (see NewtonSolver.cheapest_ordering)
 RING_GMRES_CAP = 3.0  # ring: GMRES iterations per Newton system at most, in units of ring_max_linear
 
@@ -173,8 +174,9 @@ class NewtonSolver:
         if not self.lean_active:
             self.snes_full, self.options_full = self.snes, self.options
         # With full Newton steps every residual is followed by a Jacobian at the same point
-        # (unless converged): evaluate both at once. Line searches with trial points do not.
-        self.fused = self.snes.getLineSearch().getType() == "basic"
+        # (unless converged): evaluate both at once. So with backtracking, whose last trial point is
+        # the one taken; line searches that end elsewhere (l2, cp) evaluate apart.
+        self.fused = self.snes.getLineSearch().getType() in FUSED_LINE_SEARCHES
         self._cached = None
 
     @property

@@ -56,3 +56,27 @@ def test_command_line_options_take_the_prefix_and_win(tmp_path):
     bad = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "-snes_monitor"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "-gossamer_" in bad.stderr
+
+
+def test_backtracking_takes_each_jacobian_from_the_residual_evaluation_at_the_same_point():
+    # bt's last trial point is the one taken, so the residual and Jacobian there come from one assembly.
+    import numpy as np
+
+    raw = {**SMALL, "charge": {"total": 1e-9, "distribution": "tip"}, "field": {"model": "morley"}}
+    states = {}
+    for line_search in ("basic", "bt"):
+        sim = Simulation(case_from_dict({**raw, "solver": {"line_search": line_search}}), echo=False)
+        calls = {"residual": 0, "residual_and_jacobian": 0}
+        for name in calls:
+            method = getattr(sim.assembler, name)
+
+            def counted(*args, _method=method, _name=name, **kwargs):
+                calls[_name] += 1
+                return _method(*args, **kwargs)
+            setattr(sim.assembler, name, counted)
+        record, _ = sim.integrator.advance(1e-3)
+        assert record.accepted
+        assert calls["residual"] == 0
+        assert calls["residual_and_jacobian"] == sim.solver.snes.getFunctionEvaluations()
+        states[line_search] = sim.integrator.q.copy()
+    np.testing.assert_allclose(states["bt"], states["basic"], rtol=0, atol=1e-12)
