@@ -71,7 +71,7 @@ class MorleyField(FieldModel):
         with np.errstate(over="ignore"):
             a = c["E1"] * np.exp(-z / c["z1"])
             b = c["E2"] * np.exp(-z / c["z2"])
-        return a + b + c["E0"], -a / c["z1"] - b / c["z2"]
+            return a + b + c["E0"], -a / c["z1"] - b / c["z2"]       # a near the largest double: a/z1 too
 
     def far_field(self):
         return self.config["E0"]

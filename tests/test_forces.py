@@ -298,9 +298,12 @@ def test_morley_field_far_below_the_ground_is_infinite_without_a_warning():
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        E, dEdz = MorleyField({}).value(np.array([-2.0, 0.0]))
+        # -z1 ln(1e306/E1): E1 exp(-z/z1) = 1e306 is finite, its derivative 1e306/z1 is not
+        just_finite = -1.51e-3 * np.log(1e306 / 2.52e5)
+        E, dEdz = MorleyField({}).value(np.array([-2.0, 0.0, just_finite]))
     assert np.isinf(E[0]) and np.isinf(dEdz[0])
     assert E[1] == pytest.approx(7.41e3 + 2.52e5 + 5.07e4, rel=1e-12)
+    assert np.isfinite(E[2]) and np.isinf(dEdz[2])
 
 
 # ---------------------------------------------------------------- left out
