@@ -4,6 +4,7 @@
     .venv/bin/python benchmarks/hard_steps.py layers S100u s100u.npz
     .venv/bin/python benchmarks/hard_steps.py step S100u s100u.npz 1e-4 [--spider-layers 1,2,4] [--full] [--ring]
     .venv/bin/python benchmarks/hard_steps.py resume S100u s100u.npz 90 [--verbose] [--save FILE] [--set ...]
+    .venv/bin/python benchmarks/hard_steps.py eliminate S100u s100u.npz 6e-5 [--crowd-layers 6] [--crowd-pairs]
 
 ``march`` advances a benchmark scene to a time and saves (t, q, v); ``resume``
 marches on from a saved state for a wall budget (s), with its own settings,
@@ -22,8 +23,9 @@ crowded neighbourhood), with ``--full`` the solver's full LU and with
 height, and with ``--ring`` the ring preconditioner (``gossamer.ring``). It prints the fastest node's move in dt, each Newton iteration's
 largest residual entries, the iterations and the true relative residual
 each preconditioner needed, and, with ``--modes``, the largest eigenvalues of J P^-1 - 1 (Arnoldi). The Newton
-update taken is the lean one's. Diagnostics only: nothing here is on the
-solver's path.
+update taken is the lean one's. ``eliminate`` takes such a step by Newton
+with nonlinear elimination of the spider's crowd (``eliminate_step``).
+Diagnostics only: nothing here is on the solver's path.
 """
 
 from __future__ import annotations
@@ -262,6 +264,78 @@ def ring_preconditioner(sim):
     return sim._ring
 
 
+def crowd_unknowns(scene, assembler, layers: int) -> np.ndarray:
+    """Free indices of the spider's crowd: the spider, the first ``layers`` nodes of every thread, their edges' twists."""
+    node = np.arange(scene.n_nodes)
+    along = np.where(node == 0, -1, (node - 1) % scene.nodes_per_thread)
+    crowd = node[along < layers]
+    edges = np.flatnonzero(np.isin(scene.edge_nodes[:, 1], crowd[crowd > 0]))
+    dofs = np.concatenate([(3 * crowd[:, None] + np.arange(3)).ravel(), 3 * scene.n_nodes + edges])
+    free = assembler.free_index[dofs]
+    return free[free >= 0]
+
+
+def eliminate_step(sim, state: dict, dt: float, layers: int, local: int = 8, newton: int = 6,
+                   local_rtol: float = 1e-3, echo=print, pairs: bool = False) -> tuple[list[dict], np.ndarray]:
+    """One step of ``dt`` from ``state`` by Newton with nonlinear elimination of the spider's crowd.
+
+    Before each Newton iteration the crowd (``crowd_unknowns``) is solved with
+    the rest held, by up to ``local`` Newton iterations on its block of the
+    COO Jacobian (with ``pairs``, plus every pair between its threads that
+    the COO part leaves to the matrix-free action, ``spider_block``; sparse
+    LU), undamped, until its largest residual is below
+    ``local_rtol`` times the rest's; then the whole Newton update comes from
+    GMRES on the lean LU, as ``step_systems``. ``layers`` = 0: plain Newton.
+    Each local iteration evaluates the whole residual here (the crowd's own
+    would need a few per cent of the pairs), so only the iteration counts
+    tell. Per Newton iteration: the largest residual of the crowd and of
+    the rest, and the local iterations taken; and the last iterate (full DOFs).
+    """
+    from gossamer.force_term import StepContext
+    from gossamer.stepping import predicted_state
+
+    scene, assembler, solver = sim.scene, sim.assembler, sim.solver
+    step = StepContext(t_old=float(state["t"]), dt=dt, q_old=state["q"], v_old=state["v"])
+    for term in sim.terms:
+        term.begin_step(state["q"], step)
+    q = predicted_state(scene, state["q"], state["v"], dt, sim.case["solver"]["predictor"])
+    crowd = crowd_unknowns(scene, assembler, layers)
+    rest = np.setdiff1d(np.arange(assembler.n_free), crowd)
+    rtol, n, rows = solver.snes.getKSP().getTolerances()[0], assembler.n_free, []
+    for iteration in range(newton):
+        residual, values = assembler.residual_and_jacobian(q, step)
+        row = {"iteration": iteration, "crowd": float(np.abs(residual[crowd]).max(initial=0.0)),
+               "rest": float(np.abs(residual[rest]).max()), "local": 0}
+        if max(row["crowd"], row["rest"]) <= solver.ftol:
+            row["after_local"] = max(row["crowd"], row["rest"])
+            rows.append(row)
+            echo(f"newton {iteration}: |R| crowd {row['crowd']:.3g}, rest {row['rest']:.3g}: converged")
+            break
+        taken = 0
+        while layers and taken < local and row["crowd"] > 0 and \
+                np.abs(residual[crowd]).max() > local_rtol * np.abs(residual[rest]).max():
+            whole = assembler.jacobian_matrix(values) + (spider_block(sim, q, layers) if pairs else 0)
+            block = whole.tocsr()[crowd][:, crowd].tocsc()
+            q = q.copy()
+            q[assembler.free[crowd]] += sla.spsolve(block, -residual[crowd])
+            residual, values = assembler.residual_and_jacobian(q, step)
+            taken += 1
+        row.update(local=taken, after_local=float(np.abs(residual).max()))
+        rows.append(row)
+        echo(f"newton {iteration}: |R| crowd {row['crowd']:.3g}, rest {row['rest']:.3g}; {taken} local "
+             f"iterations, then |R| = {row['after_local']:.3g}")
+        if not np.isfinite(row["after_local"]) or row["after_local"] <= solver.ftol:
+            break
+        J, P = assembler.jacobian_matrix(values), assembler.jacobian_matrix(values, lean=True).tocsc()
+        at = q.copy()
+        operator = sla.LinearOperator((n, n), matvec=lambda u, at=at: J @ u + assembler.jacobian_action(
+            at, step, u, rtol=solver.action_rtol))
+        _, _, x = gmres_count(operator, -residual, sla.splu(P, permc_spec="COLAMD").solve, rtol, 100, 300)
+        q = q.copy()
+        q[assembler.free] += x
+    return rows, q
+
+
 def describe(solve: dict) -> str:
     text = (f"{solve['preconditioner']}: {solve['gmres']} GMRES (rel. residual {solve['relative_residual']:.1e}, "
             f"{solve['factor_entries']:,} LU entries)")
@@ -272,9 +346,14 @@ def describe(solve: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="benchmarks/hard_steps.py")
-    parser.add_argument("command", choices=("march", "resume", "layers", "step"))
+    parser.add_argument("command", choices=("march", "resume", "layers", "step", "eliminate"))
     parser.add_argument("scene")
-    parser.add_argument("rest", nargs="+", help="march: T_STOP FILE; resume: FILE BUDGET; layers: FILE; step: FILE DT")
+    parser.add_argument("rest", nargs="+", help="march: T_STOP FILE; resume: FILE BUDGET; layers: FILE; "
+                        "step, eliminate: FILE DT")
+    parser.add_argument("--crowd-layers", type=int, default=6, help="eliminate: the crowd's layers (0: none)")
+    parser.add_argument("--local", type=int, default=8, help="eliminate: local iterations at most")
+    parser.add_argument("--crowd-pairs", action="store_true",
+                        help="eliminate: the crowd's block also holds its far pairs between threads")
     parser.add_argument("--set", action="append", default=[])
     parser.add_argument("--spider-layers", default="", help="comma-separated K values for the step command")
     parser.add_argument("--full", action="store_true", help="step: also the full LU")
@@ -307,6 +386,10 @@ def main(argv=None) -> int:
         for j in range(sim.scene.nodes_per_thread):
             print(f"{j:5d}  {1e3 * table['nearest_min'][j]:10.3f} / {1e3 * table['nearest_median'][j]:.3f}"
                   f"  {table['stiffness_max'][j]:14.3g} / {table['stiffness_median'][j]:.3g}")
+        return 0
+    if args.command == "eliminate":
+        eliminate_step(sim, state, float(args.rest[1]), args.crowd_layers, args.local, args.newton,
+                       pairs=args.crowd_pairs)
         return 0
     layers = [int(k) for k in args.spider_layers.split(",") if k]
     step_systems(sim, state, float(args.rest[1]), layers, args.full, args.newton, args.modes, args.max_it,

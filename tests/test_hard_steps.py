@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from benchmarks.hard_steps import build, gmres_count, layer_crowding, march, spider_block, step_systems
+from benchmarks.hard_steps import (build, crowd_unknowns, eliminate_step, gmres_count, layer_crowding, march,
+                                  spider_block, step_systems)
 
 
 @pytest.fixture(scope="module")
@@ -174,3 +175,18 @@ def test_step_systems_try_the_ring_preconditioner(marched):
         assert set(solves) == {"lean", "ring"}
         assert solves["ring"]["relative_residual"] < 1e-3
         assert solves["ring"]["gmres"] <= 2 < solves["lean"]["gmres"]
+
+
+def test_eliminating_the_crowd_reaches_plain_newtons_root(marched):
+    # Both converge to R = 0 of the same step (ftol 1e-8 of the weight): the same state to 1e-10 m.
+    sim, state = marched
+    crowd = crowd_unknowns(sim.scene, sim.assembler, 3)
+    assert crowd.size == 3 + 2 * (3 * 3 + 3)        # the spider; 3 nodes and 3 edge twists on each thread
+    quiet = lambda _: None                           # noqa: E731
+    plain_rows, plain_q = eliminate_step(sim, state, 1e-4, 0, newton=10, echo=quiet)
+    assert plain_rows[-1]["after_local"] <= sim.solver.ftol and all(row["local"] == 0 for row in plain_rows)
+    n3 = 3 * sim.scene.n_nodes
+    for pairs in (False, True):
+        rows, q = eliminate_step(sim, state, 1e-4, 3, newton=10, echo=quiet, pairs=pairs)
+        assert rows[-1]["after_local"] <= sim.solver.ftol and sum(row["local"] for row in rows) > 0
+        assert np.max(np.abs(q[:n3] - plain_q[:n3])) < 1e-10
