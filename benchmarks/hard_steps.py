@@ -275,15 +275,37 @@ def crowd_unknowns(scene, assembler, layers: int) -> np.ndarray:
     return free[free >= 0]
 
 
+def local_trial(assembler, step, q, crowd, update, residual, damped: bool, halvings: int = 8):
+    """(q, residual, values) after the crowd's update, halved while that does not lower its residual's 2-norm.
+
+    Undamped: the full update, whatever it does. None when every halving failed.
+    """
+    from gossamer import RunFailure
+
+    before = np.linalg.norm(residual[crowd])
+    for k in range(halvings + 1 if damped else 1):
+        trial = q.copy()
+        trial[assembler.free[crowd]] += update / 2.0 ** k
+        try:
+            new_residual, values = assembler.residual_and_jacobian(trial, step)
+        except RunFailure:                              # a non-finite state: shorter
+            continue
+        if not damped or np.linalg.norm(new_residual[crowd]) < before:
+            return trial, new_residual, values
+    return None
+
+
 def eliminate_step(sim, state: dict, dt: float, layers: int, local: int = 8, newton: int = 6,
-                   local_rtol: float = 1e-3, echo=print, pairs: bool = False) -> tuple[list[dict], np.ndarray]:
+                   local_rtol: float = 1e-3, echo=print, pairs: bool = False,
+                   damped: bool = False) -> tuple[list[dict], np.ndarray]:
     """One step of ``dt`` from ``state`` by Newton with nonlinear elimination of the spider's crowd.
 
     Before each Newton iteration the crowd (``crowd_unknowns``) is solved with
     the rest held, by up to ``local`` Newton iterations on its block of the
     COO Jacobian (with ``pairs``, plus every pair between its threads that
     the COO part leaves to the matrix-free action, ``spider_block``; sparse
-    LU), undamped, until its largest residual is below
+    LU; with ``damped``, each update halved until the crowd's residual
+    falls, ``local_trial``), until its largest residual is below
     ``local_rtol`` times the rest's; then the whole Newton update comes from
     GMRES on the lean LU, as ``step_systems``. ``layers`` = 0: plain Newton.
     Each local iteration evaluates the whole residual here (the crowd's own
@@ -316,9 +338,11 @@ def eliminate_step(sim, state: dict, dt: float, layers: int, local: int = 8, new
                 np.abs(residual[crowd]).max() > local_rtol * np.abs(residual[rest]).max():
             whole = assembler.jacobian_matrix(values) + (spider_block(sim, q, layers) if pairs else 0)
             block = whole.tocsr()[crowd][:, crowd].tocsc()
-            q = q.copy()
-            q[assembler.free[crowd]] += sla.spsolve(block, -residual[crowd])
-            residual, values = assembler.residual_and_jacobian(q, step)
+            update = sla.spsolve(block, -residual[crowd])
+            trial = local_trial(assembler, step, q, crowd, update, residual, damped)
+            if trial is None:
+                break                                  # no halving of the update lowered the crowd's residual
+            q, residual, values = trial
             taken += 1
         row.update(local=taken, after_local=float(np.abs(residual).max()))
         rows.append(row)
@@ -352,6 +376,7 @@ def main(argv=None) -> int:
                         "step, eliminate: FILE DT")
     parser.add_argument("--crowd-layers", type=int, default=6, help="eliminate: the crowd's layers (0: none)")
     parser.add_argument("--local", type=int, default=8, help="eliminate: local iterations at most")
+    parser.add_argument("--damped", action="store_true", help="eliminate: halve local updates that do not help")
     parser.add_argument("--crowd-pairs", action="store_true",
                         help="eliminate: the crowd's block also holds its far pairs between threads")
     parser.add_argument("--set", action="append", default=[])
@@ -389,7 +414,7 @@ def main(argv=None) -> int:
         return 0
     if args.command == "eliminate":
         eliminate_step(sim, state, float(args.rest[1]), args.crowd_layers, args.local, args.newton,
-                       pairs=args.crowd_pairs)
+                       pairs=args.crowd_pairs, damped=args.damped)
         return 0
     layers = [int(k) for k in args.spider_layers.split(",") if k]
     step_systems(sim, state, float(args.rest[1]), layers, args.full, args.newton, args.modes, args.max_it,

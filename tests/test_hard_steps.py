@@ -186,7 +186,7 @@ def test_eliminating_the_crowd_reaches_plain_newtons_root(marched):
     plain_rows, plain_q = eliminate_step(sim, state, 1e-4, 0, newton=10, echo=quiet)
     assert plain_rows[-1]["after_local"] <= sim.solver.ftol and all(row["local"] == 0 for row in plain_rows)
     n3 = 3 * sim.scene.n_nodes
-    for pairs in (False, True):
-        rows, q = eliminate_step(sim, state, 1e-4, 3, newton=10, echo=quiet, pairs=pairs)
+    for pairs, damped in ((False, False), (True, False), (False, True)):
+        rows, q = eliminate_step(sim, state, 1e-4, 3, newton=10, echo=quiet, pairs=pairs, damped=damped)
         assert rows[-1]["after_local"] <= sim.solver.ftol and sum(row["local"] for row in rows) > 0
         assert np.max(np.abs(q[:n3] - plain_q[:n3])) < 1e-10
