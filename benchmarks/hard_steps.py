@@ -5,6 +5,7 @@
     .venv/bin/python benchmarks/hard_steps.py step S100u s100u.npz 1e-4 [--spider-layers 1,2,4] [--full] [--ring]
     .venv/bin/python benchmarks/hard_steps.py resume S100u s100u.npz 90 [--verbose] [--save FILE] [--set ...]
     .venv/bin/python benchmarks/hard_steps.py eliminate S100u s100u.npz 6e-5 [--crowd-layers 6] [--crowd-pairs]
+    .venv/bin/python benchmarks/hard_steps.py eliminate-march S100u s100u.npz 1500 --damped [--crowd-layers 0]
 
 ``march`` advances a benchmark scene to a time and saves (t, q, v); ``resume``
 marches on from a saved state for a wall budget (s), with its own settings,
@@ -24,7 +25,8 @@ height, and with ``--ring`` the ring preconditioner (``gossamer.ring``). It prin
 largest residual entries, the iterations and the true relative residual
 each preconditioner needed, and, with ``--modes``, the largest eigenvalues of J P^-1 - 1 (Arnoldi). The Newton
 update taken is the lean one's. ``eliminate`` takes such a step by Newton
-with nonlinear elimination of the spider's crowd (``eliminate_step``).
+with nonlinear elimination of the spider's crowd (``eliminate_step``), and
+``eliminate-march`` marches by such steps (``march_eliminating``).
 Diagnostics only: nothing here is on the solver's path.
 """
 
@@ -354,10 +356,50 @@ def eliminate_step(sim, state: dict, dt: float, layers: int, local: int = 8, new
         at = q.copy()
         operator = sla.LinearOperator((n, n), matvec=lambda u, at=at: J @ u + assembler.jacobian_action(
             at, step, u, rtol=solver.action_rtol))
-        _, _, x = gmres_count(operator, -residual, sla.splu(P, permc_spec="COLAMD").solve, rtol, 100, 300)
+        row["gmres"], _, x = gmres_count(operator, -residual, sla.splu(P, permc_spec="COLAMD").solve, rtol, 100, 300)
         q = q.copy()
         q[assembler.free] += x
     return rows, q
+
+
+def march_eliminating(sim, state: dict, budget: float, layers: int, damped: bool = True, target: int = 6,
+                      max_steps: int | None = None, echo=print) -> dict:
+    """March from ``state`` for ``budget`` wall s by ``eliminate_step``: the Newton rule (dt scaled by
+    sqrt(target / iterations), between 1/2 and 2; dt / 4 on failure), starting at dt = 1.5e-5 s.
+
+    Returns the t reached, the state, and the steps, rejected tries and Newton, local and GMRES
+    iterations (rejected tries included)."""
+    from gossamer import RunFailure
+    from gossamer.force_term import StepContext
+
+    t, q, v, dt = float(state["t"]), state["q"].copy(), state["v"].copy(), 1.5e-5
+    done = {"steps": 0, "rejected": 0, "newton": 0, "local": 0, "gmres": 0}
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < budget and (max_steps is None or done["steps"] < max_steps):
+        try:
+            rows, q_new = eliminate_step(sim, {"t": t, "q": q, "v": v}, dt, layers, newton=10,
+                                         echo=lambda _: None, damped=damped)
+            accepted = rows[-1]["after_local"] <= sim.solver.ftol
+        except (RunFailure, RuntimeError):
+            rows, accepted = [], False
+        newton = sum("gmres" in row for row in rows)
+        done["newton"] += newton
+        done["local"] += sum(row["local"] for row in rows)
+        done["gmres"] += sum(row.get("gmres", 0) for row in rows)
+        if not accepted:
+            done["rejected"] += 1
+            dt /= 4.0
+            continue
+        step = StepContext(t_old=t, dt=dt, q_old=q, v_old=v)
+        for term in sim.terms:
+            term.accept_step(q_new, step)
+        v, q, t = (q_new - q) / dt, q_new, t + dt
+        done["steps"] += 1
+        echo(f"t={t:.4g} s dt={dt:.3g} s newton={newton} local={sum(row['local'] for row in rows)} "
+             f"wall={time.perf_counter() - t0:.0f} s")
+        dt *= float(np.clip(np.sqrt(target / max(newton, 1)), 0.5, 2.0))
+    done.update(t=t, q=q, v=v, wall_s=time.perf_counter() - t0)
+    return done
 
 
 def describe(solve: dict) -> str:
@@ -370,10 +412,10 @@ def describe(solve: dict) -> str:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="benchmarks/hard_steps.py")
-    parser.add_argument("command", choices=("march", "resume", "layers", "step", "eliminate"))
+    parser.add_argument("command", choices=("march", "resume", "layers", "step", "eliminate", "eliminate-march"))
     parser.add_argument("scene")
     parser.add_argument("rest", nargs="+", help="march: T_STOP FILE; resume: FILE BUDGET; layers: FILE; "
-                        "step, eliminate: FILE DT")
+                        "step, eliminate: FILE DT; eliminate-march: FILE BUDGET")
     parser.add_argument("--crowd-layers", type=int, default=6, help="eliminate: the crowd's layers (0: none)")
     parser.add_argument("--local", type=int, default=8, help="eliminate: local iterations at most")
     parser.add_argument("--damped", action="store_true", help="eliminate: halve local updates that do not help")
@@ -411,6 +453,13 @@ def main(argv=None) -> int:
         for j in range(sim.scene.nodes_per_thread):
             print(f"{j:5d}  {1e3 * table['nearest_min'][j]:10.3f} / {1e3 * table['nearest_median'][j]:.3f}"
                   f"  {table['stiffness_max'][j]:14.3g} / {table['stiffness_median'][j]:.3g}")
+        return 0
+    if args.command == "eliminate-march":
+        done = march_eliminating(sim, state, float(args.rest[1]), args.crowd_layers, args.damped,
+                                 echo=print if args.verbose else (lambda _: None))
+        print(f"t {float(state['t']):.4g} -> {done['t']:.4g} s in {done['wall_s']:.0f} s: {done['steps']} steps, "
+              f"{done['rejected']} rejected, {done['newton']} Newton, {done['local']} local and {done['gmres']} "
+              f"GMRES iterations")
         return 0
     if args.command == "eliminate":
         eliminate_step(sim, state, float(args.rest[1]), args.crowd_layers, args.local, args.newton,

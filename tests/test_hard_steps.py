@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from benchmarks.hard_steps import (build, crowd_unknowns, eliminate_step, gmres_count, layer_crowding, march,
-                                  spider_block, step_systems)
+                                  march_eliminating, spider_block, step_systems)
 
 
 @pytest.fixture(scope="module")
@@ -190,3 +190,13 @@ def test_eliminating_the_crowd_reaches_plain_newtons_root(marched):
         rows, q = eliminate_step(sim, state, 1e-4, 3, newton=10, echo=quiet, pairs=pairs, damped=damped)
         assert rows[-1]["after_local"] <= sim.solver.ftol and sum(row["local"] for row in rows) > 0
         assert np.max(np.abs(q[:n3] - plain_q[:n3])) < 1e-10
+
+
+def test_marching_by_eliminated_steps_takes_the_first_step_eliminate_step_takes():
+    sim = build("n2u", ["plugins.coulomb.spider_layers=0"])
+    state = march(sim, 1e-3, echo=lambda _: None)
+    _, first = eliminate_step(sim, state, 1.5e-5, 3, newton=10, echo=lambda _: None, damped=True)  # accepts nothing
+    done = march_eliminating(sim, state, 600.0, 3, max_steps=1, echo=lambda _: None)
+    assert done["steps"] == 1 and done["rejected"] == 0 and done["local"] > 0
+    assert done["t"] == pytest.approx(float(state["t"]) + 1.5e-5, rel=1e-12)
+    np.testing.assert_array_equal(done["q"], first)
