@@ -195,6 +195,12 @@ def gmres_count(operator, rhs, precondition, rtol: float, restart: int, max_it: 
     return count[0], relative, x
 
 
+def newton_operator(assembler, J, q: np.ndarray, step, rtol: float) -> sla.LinearOperator:
+    """The whole Newton operator at q: the COO part J plus the terms' matrix-free action (at accuracy rtol)."""
+    n = assembler.n_free
+    return sla.LinearOperator((n, n), matvec=lambda u: J @ u + assembler.jacobian_action(q, step, u, rtol=rtol))
+
+
 def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newton=3, modes=False,
                  max_it=1000, echo=print, same_layer=False, restart=None, ring=False) -> list[dict]:
     """Newton systems of one step of ``dt`` from ``state``: per iteration the residual and each preconditioner's GMRES."""
@@ -219,9 +225,7 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
         residual, values = assembler.residual_and_jacobian(q, step)
         J = assembler.jacobian_matrix(values)
         P = assembler.jacobian_matrix(values, lean=True).tocsc()
-        at = q.copy()
-        operator = sla.LinearOperator((n, n), matvec=lambda u, at=at: J @ u + assembler.jacobian_action(
-            at, step, u, rtol=solver.action_rtol))
+        operator = newton_operator(assembler, J, q.copy(), step, solver.action_rtol)
         candidates = [("lean", P)] + [(f"lean + {k} spider layers", (P + spider_block(sim, q, k)).tocsc())
                                       for k in spider_layers] + ([("full", J.tocsc())] if full else [])
         if same_layer:
@@ -268,9 +272,10 @@ def ring_preconditioner(sim):
 
 def crowd_unknowns(scene, assembler, layers: int) -> np.ndarray:
     """Free indices of the spider's crowd: the spider, the first ``layers`` nodes of every thread, their edges' twists."""
+    from gossamer_plugins.coulomb import along_threads
+
     node = np.arange(scene.n_nodes)
-    along = np.where(node == 0, -1, (node - 1) % scene.nodes_per_thread)
-    crowd = node[along < layers]
+    crowd = node[along_threads(scene, node) < layers]
     edges = np.flatnonzero(np.isin(scene.edge_nodes[:, 1], crowd[crowd > 0]))
     dofs = np.concatenate([(3 * crowd[:, None] + np.arange(3)).ravel(), 3 * scene.n_nodes + edges])
     free = assembler.free_index[dofs]
@@ -325,7 +330,7 @@ def eliminate_step(sim, state: dict, dt: float, layers: int, local: int = 8, new
     q = predicted_state(scene, state["q"], state["v"], dt, sim.case["solver"]["predictor"])
     crowd = crowd_unknowns(scene, assembler, layers)
     rest = np.setdiff1d(np.arange(assembler.n_free), crowd)
-    rtol, n, rows = solver.snes.getKSP().getTolerances()[0], assembler.n_free, []
+    rtol, rows = solver.snes.getKSP().getTolerances()[0], []
     for iteration in range(newton):
         residual, values = assembler.residual_and_jacobian(q, step)
         row = {"iteration": iteration, "crowd": float(np.abs(residual[crowd]).max(initial=0.0)),
@@ -353,9 +358,7 @@ def eliminate_step(sim, state: dict, dt: float, layers: int, local: int = 8, new
         if not np.isfinite(row["after_local"]) or row["after_local"] <= solver.ftol:
             break
         J, P = assembler.jacobian_matrix(values), assembler.jacobian_matrix(values, lean=True).tocsc()
-        at = q.copy()
-        operator = sla.LinearOperator((n, n), matvec=lambda u, at=at: J @ u + assembler.jacobian_action(
-            at, step, u, rtol=solver.action_rtol))
+        operator = newton_operator(assembler, J, q.copy(), step, solver.action_rtol)
         row["gmres"], _, x = gmres_count(operator, -residual, sla.splu(P, permc_spec="COLAMD").solve, rtol, 100, 300)
         q = q.copy()
         q[assembler.free] += x

@@ -165,10 +165,8 @@ class NewtonSolver:
         P = self.P_lean if self.lean_active else self.J
         self.snes, self.options = self.build_snes(P)
         self.ring = self.snes_ring = self.options_ring = None
-        self.ring_active = self.ring_in_use = False
         if solver_config["preconditioner"] == "ring" and self.operator is not None:
             self.ring = RingPreconditioner(assembler)
-            self.ring_active = True
             self.snes_ring, self.options_ring = self.build_snes(self.J, ring=True)
         self.snes_full = self.options_full = None  # built when first needed (first step, fallback)
         if not self.lean_active:
@@ -178,6 +176,11 @@ class NewtonSolver:
         # the one taken; line searches that end elsewhere (l2, cp) evaluate apart.
         self.fused = self.snes.getLineSearch().getType() in FUSED_LINE_SEARCHES
         self._cached = None
+
+    @property
+    def ring_active(self) -> bool:
+        """Whether solves still start on the ring preconditioner (the run has not left it)."""
+        return self.ring is not None
 
     @property
     def fallback_pays(self) -> bool:
@@ -315,14 +318,14 @@ class NewtonSolver:
         insert = self.PETSc.InsertMode.INSERT_VALUES
         self.J.setValuesCOO(values, addv=insert)
         self.J.assemble()
-        if self.ring_in_use:
-            self.ring.build(values, self.assembler.full_state(x.getArray(readonly=True), self.q_old))
-        elif self.lean_active:
-            self.P_lean.setValuesCOO(values.take(self.lean_index), addv=insert)
-            self.P_lean.assemble()
         if self.operator is not None:
             self.operator.linearise_at(x.getArray(readonly=True))
             A.assemble()
+        if self.ring_active:
+            self.ring.build(values, self.operator.q)
+        elif self.lean_active:
+            self.P_lean.setValuesCOO(values.take(self.lean_index), addv=insert)
+            self.P_lean.assemble()
 
     def _converged(self, snes, it, norms):
         Reason = self.PETSc.SNES.ConvergedReason
@@ -357,9 +360,8 @@ class NewtonSolver:
         # With the fallback a run's first step, where the threads fly apart from rest, takes the full LU
         # (the ring, where chosen, is exact there).
         self.lean_active = self.P_lean is not None and (step.t_old > 0.0 or not self.fallback or self.ring_active)
-        self.ring_in_use = self.ring_active
         iterations, linear_iterations, fallback = 0, 0, False
-        if self.ring_in_use:
+        if self.ring_active:
             snes, options = self.snes_ring, self.options_ring
         else:
             snes, options = (self.snes, self.options) if self.lean_active else self.full_snes()
@@ -370,7 +372,7 @@ class NewtonSolver:
             iterations += snes.getIterationNumber()
             linear_iterations += snes.getLinearSolveIterations()
             linear_failure = reason == self.PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE
-            if self.ring_in_use:
+            if self.ring_active:
                 per_newton = snes.getLinearSolveIterations() / max(1, snes.getIterationNumber())
                 if not linear_failure and per_newton <= self.ring_max_linear:
                     break
@@ -401,7 +403,6 @@ class NewtonSolver:
 
     def leave_ring(self) -> None:
         """Take the lean LU for the rest of the run, and free the ring's memory."""
-        self.ring_active = self.ring_in_use = False
         self.ring = None
 
     def state(self) -> dict:
