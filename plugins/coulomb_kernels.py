@@ -144,50 +144,113 @@ def pair_forces(x, a, b, qq, jacobian):
     return F, J, d_min, p_min
 
 
+# Partners per tile of the all-pairs passes: a tile's positions, charges and partner sums stay in L1.
+TILE = 64
+
+
+@njit(inline="always")
+def inverse_distance(r2, refine):
+    """1/sqrt(r2); with ``refine`` from single precision's estimate and two Newton steps in double."""
+    if refine:
+        y = np.float64(np.float32(1.0) / np.sqrt(np.float32(r2)))
+        y = y * (1.5 - 0.5 * r2 * y * y)
+        return y * (1.5 - 0.5 * r2 * y * y)
+    return 1.0 / np.sqrt(r2)
+
+
 @njit(**FAST)
 def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     """The Jacobian action (dF/dx) d (n, 3) of every pair i != k, near ones included.
 
-    A pass over each whole row with no stores in the inner loop: the row's
-    sum is a pure reduction, so the compiler vectorises it (the pair's own
-    row i = k adds zero through a select, not a branch). It visits each pair
-    twice, yet is 1.8x faster than one scalar pass over the upper triangle,
-    whose scatter to the partners the compiler cannot vectorise (3.0 against
-    5.6 ns per pair in double precision at 800 and 3,200 nodes). The near
-    pairs are then taken out with :func:`pair_action`.
+    In tiles of TILE nodes: each pair of distinct tiles (I < J) is visited
+    once, its share reduced into row i's sum and stored into J's partner
+    sums, which lie contiguous in a tile-long array, so the inner loop still
+    vectorises; a tile with itself is a row pass (each pair twice, the
+    pair's own row i = k adding zero through a select, not a branch).
+    Against one row pass over all n (each pair twice), 68 against 85 ms in
+    single precision and 136 against 193 ms in double at 10,000 nodes, 0.46
+    against 0.54 and 0.89 against 1.24 ms at 800. The near pairs are then
+    taken out with :func:`pair_action`.
 
     All arrays have the precision of ``one`` (1.0 as float64 or float32),
-    which sets the precision of the pass. Each position comes as a high
-    part h and a low part l (x = h + l, l = 0 in double precision), and a
-    pair's r is (h_i - h_k) + (l_i - l_k): the rounding of the positions
-    then errs by eps |r|, not eps |x|, so close pairs far from the origin
-    keep single precision's accuracy (4e-7 against 5e-3 of the action for
-    threads 100 um apart at 0.3 m). Single precision is 2x faster (1.5
-    against 3.0 ns per pair). Coincident distinct nodes give inf/NaN: the
-    force evaluation at the same state has refused them already.
+    which sets the precision of the pairs; the sums over tiles are in
+    double precision. Each position comes as a high part h and a low part l
+    (x = h + l, l = 0 in double precision), and a pair's r is (h_i - h_k) +
+    (l_i - l_k): the rounding of the positions then errs by eps |r|, not
+    eps |x|, so close pairs far from the origin keep single precision's
+    accuracy (4e-7 against 5e-3 of the action for threads 100 um apart at
+    0.3 m). Single precision is about 2x faster. Coincident distinct nodes
+    give inf/NaN: the force evaluation at the same state has refused them
+    already.
     """
     n = hx.shape[0]
     zero, three = one - one, one + one + one
+    sx, sy, sz = np.zeros(n), np.zeros(n), np.zeros(n)
+    for start in range(0, n, TILE):
+        stop = min(start + TILE, n)
+        # The tile with itself, as slices: indices from 0 let the compiler vectorise the row's loop.
+        kx, ky, kz = hx[start:stop], hy[start:stop], hz[start:stop]
+        kxl, kyl, kzl = lx[start:stop], ly[start:stop], lz[start:stop]
+        kdx, kdy, kdz, kq = dx[start:stop], dy[start:stop], dz[start:stop], charge[start:stop]
+        for i in range(start, stop):
+            xi, yi, zi, ui, vi, wi, qi = hx[i], hy[i], hz[i], dx[i], dy[i], dz[i], charge[i]
+            xl, yl, zl, own = lx[i], ly[i], lz[i], i - start
+            ax = ay = az = zero
+            for k in range(stop - start):
+                rx = (xi - kx[k]) + (xl - kxl[k])
+                ry = (yi - ky[k]) + (yl - kyl[k])
+                rz = (zi - kz[k]) + (zl - kzl[k])
+                ux, uy, uz = ui - kdx[k], vi - kdy[k], wi - kdz[k]
+                inv = one / np.sqrt(rx * rx + ry * ry + rz * rz) if k != own else zero
+                inv2 = inv * inv
+                c3 = qi * kq[k] * inv2 * inv
+                c5 = three * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
+                ax += c3 * ux - c5 * rx
+                ay += c3 * uy - c5 * ry
+                az += c3 * uz - c5 * rz
+            sx[i] += ax
+            sy[i] += ay
+            sz[i] += az
+        for first in range(stop, n, TILE):
+            last = min(first + TILE, n)
+            # The partner tile as contiguous slices: loads and the partner sums' stores vectorise.
+            kx, ky, kz = hx[first:last], hy[first:last], hz[first:last]
+            kxl, kyl, kzl = lx[first:last], ly[first:last], lz[first:last]
+            kdx, kdy, kdz, kq = dx[first:last], dy[first:last], dz[first:last], charge[first:last]
+            px = np.zeros(last - first, dtype=hx.dtype)
+            py, pz = np.zeros_like(px), np.zeros_like(px)
+            for i in range(start, stop):
+                xi, yi, zi, ui, vi, wi, qi = hx[i], hy[i], hz[i], dx[i], dy[i], dz[i], charge[i]
+                xl, yl, zl = lx[i], ly[i], lz[i]
+                ax = ay = az = zero
+                for k in range(last - first):
+                    rx = (xi - kx[k]) + (xl - kxl[k])
+                    ry = (yi - ky[k]) + (yl - kyl[k])
+                    rz = (zi - kz[k]) + (zl - kzl[k])
+                    ux, uy, uz = ui - kdx[k], vi - kdy[k], wi - kdz[k]
+                    inv = one / np.sqrt(rx * rx + ry * ry + rz * rz)
+                    inv2 = inv * inv
+                    c3 = qi * kq[k] * inv2 * inv
+                    c5 = three * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
+                    tx, ty, tz = c3 * ux - c5 * rx, c3 * uy - c5 * ry, c3 * uz - c5 * rz
+                    ax += tx
+                    ay += ty
+                    az += tz
+                    px[k] -= tx
+                    py[k] -= ty
+                    pz[k] -= tz
+                sx[i] += ax
+                sy[i] += ay
+                sz[i] += az
+            for k in range(last - first):
+                sx[first + k] += px[k]
+                sy[first + k] += py[k]
+                sz[first + k] += pz[k]
     action = np.empty((n, 3))
     for i in range(n):
-        xi, yi, zi, ui, vi, wi, qi = hx[i], hy[i], hz[i], dx[i], dy[i], dz[i], charge[i]
-        xl, yl, zl = lx[i], ly[i], lz[i]
-        ax = ay = az = zero
-        for k in range(n):
-            rx = (xi - hx[k]) + (xl - lx[k])
-            ry = (yi - hy[k]) + (yl - ly[k])
-            rz = (zi - hz[k]) + (zl - lz[k])
-            ux, uy, uz = ui - dx[k], vi - dy[k], wi - dz[k]
-            inv = one / np.sqrt(rx * rx + ry * ry + rz * rz) if k != i else zero
-            inv2 = inv * inv
-            c3 = qi * charge[k] * inv2 * inv
-            c5 = three * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
-            ax += c3 * ux - c5 * rx
-            ay += c3 * uy - c5 * ry
-            az += c3 * uz - c5 * rz
-        action[i, 0] = k_e * ax
-        action[i, 1] = k_e * ay
-        action[i, 2] = k_e * az
+        action[i, 0] = k_e * sx[i]
+        action[i, 1] = k_e * sy[i]
+        action[i, 2] = k_e * sz[i]
     return action
 
 
@@ -195,50 +258,77 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
 def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     """Forces (n, 3) of every pair i != k, near ones included, and how many pairs are closer than sqrt(limit2).
 
-    A pass over each whole row whose inner loop only reduces, like
-    :func:`all_pairs_action`: it visits each pair twice and still runs 2.7
-    times faster than one scalar pass over the upper triangle with a
-    closest-pair search (3.7 against 10.2 ns per pair at 800 to 10,000
-    nodes, `benchmarks/kernels.py`, 256-bit vectors and a division). The
-    search is the part that does not vectorise (a floating-point min keeps
+    In tiles of TILE nodes, as :func:`all_pairs_action`: each pair of
+    distinct tiles once, a tile with itself as a row pass; at 10,000 nodes
+    87 against 155 ms for one row pass over all n, which visits each pair
+    twice, and 258 ms for one pass over the upper triangle whose partner
+    sums span the whole array (`benchmarks/kernels.py`, 256-bit vectors).
+    A closest-pair search would not vectorise (a floating-point min keeps
     its NaN order), so the pass counts the pairs closer than the limit
     instead, an integer sum; each pair (i, k) with r2 < limit2 counts
-    twice, once from each row. With ``refine`` the
-    inverse distance starts from single precision's reciprocal square root
-    and takes two Newton steps in double precision (relative error 2^-14 ->
-    5e-9 -> 4e-17; from a 2^-12 estimate 1e-14): with 512-bit vectors
-    (:mod:`gossamer.vector_width`) 2.2 against 3.5 ns per pair at 10,000
-    nodes, but with 256-bit vectors 4.6 against 3.7, as the conversions
-    then cost more than the division saves. Distances beyond single
-    precision's range (below 1e-19 m, where forces are refused anyway, or
-    above 1e19 m) are not for it. The near pairs' share is taken out by
-    the caller (their forces come from :func:`pair_forces`). Two distinct
-    nodes at one point count as close for any limit2 > 0.
+    twice. With ``refine`` the inverse distance starts from single
+    precision's reciprocal square root and takes two Newton steps in double
+    precision (relative error 2^-14 -> 5e-9 -> 4e-17): that pays with
+    512-bit vectors only (:mod:`gossamer.vector_width`). Distances beyond
+    single precision's range (below 1e-19 m, where forces are refused
+    anyway, or above 1e19 m) are not for it. The near pairs' share is taken
+    out by the caller (their forces come from :func:`pair_forces`). Two
+    distinct nodes at one point count as close for any limit2 > 0.
     """
     n = px.shape[0]
-    forces = np.empty((n, 3))
+    sx, sy, sz = np.zeros(n), np.zeros(n), np.zeros(n)
     close = 0
+    for start in range(0, n, TILE):
+        stop = min(start + TILE, n)
+        kx, ky, kz, kq = px[start:stop], py[start:stop], pz[start:stop], charge[start:stop]
+        for i in range(start, stop):
+            xi, yi, zi, qi, own = px[i], py[i], pz[i], charge[i], i - start
+            ax = ay = az = 0.0
+            for k in range(stop - start):
+                rx, ry, rz = xi - kx[k], yi - ky[k], zi - kz[k]
+                r2 = rx * rx + ry * ry + rz * rz
+                inv = inverse_distance(r2, refine) if k != own else 0.0
+                c3 = kq[k] * inv * inv * inv
+                ax += c3 * rx
+                ay += c3 * ry
+                az += c3 * rz
+                close += 1 if (r2 < limit2) & (k != own) else 0
+            sx[i] += qi * ax
+            sy[i] += qi * ay
+            sz[i] += qi * az
+        for first in range(stop, n, TILE):
+            last = min(first + TILE, n)
+            kx, ky, kz, kq = px[first:last], py[first:last], pz[first:last], charge[first:last]
+            fx, fy, fz = np.zeros(last - first), np.zeros(last - first), np.zeros(last - first)
+            for i in range(start, stop):
+                xi, yi, zi, qi = px[i], py[i], pz[i], charge[i]
+                ax = ay = az = 0.0
+                for k in range(last - first):
+                    rx, ry, rz = xi - kx[k], yi - ky[k], zi - kz[k]
+                    r2 = rx * rx + ry * ry + rz * rz
+                    inv = inverse_distance(r2, refine)
+                    inv3 = inv * inv * inv
+                    c3 = kq[k] * inv3
+                    ax += c3 * rx
+                    ay += c3 * ry
+                    az += c3 * rz
+                    c3 = qi * inv3
+                    fx[k] -= c3 * rx
+                    fy[k] -= c3 * ry
+                    fz[k] -= c3 * rz
+                    close += 2 if r2 < limit2 else 0
+                sx[i] += qi * ax
+                sy[i] += qi * ay
+                sz[i] += qi * az
+            for k in range(last - first):
+                sx[first + k] += kq[k] * fx[k]
+                sy[first + k] += kq[k] * fy[k]
+                sz[first + k] += kq[k] * fz[k]
+    forces = np.empty((n, 3))
     for i in range(n):
-        xi, yi, zi, qi = px[i], py[i], pz[i], charge[i]
-        ax = ay = az = 0.0
-        for k in range(n):
-            rx, ry, rz = xi - px[k], yi - py[k], zi - pz[k]
-            r2 = rx * rx + ry * ry + rz * rz
-            if refine:  # single precision's estimate of 1/sqrt(r2), then two Newton steps in double
-                y = np.float64(np.float32(1.0) / np.sqrt(np.float32(r2)))
-                y = y * (1.5 - 0.5 * r2 * y * y)
-                y = y * (1.5 - 0.5 * r2 * y * y)
-            else:
-                y = 1.0 / np.sqrt(r2)
-            inv = y if k != i else 0.0
-            c3 = charge[k] * inv * inv * inv
-            ax += c3 * rx
-            ay += c3 * ry
-            az += c3 * rz
-            close += 1 if (r2 < limit2) & (k != i) else 0
-        forces[i, 0] = k_e * qi * ax
-        forces[i, 1] = k_e * qi * ay
-        forces[i, 2] = k_e * qi * az
+        forces[i, 0] = k_e * sx[i]
+        forces[i, 1] = k_e * sy[i]
+        forces[i, 2] = k_e * sz[i]
     return forces, close
 
 

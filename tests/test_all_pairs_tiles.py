@@ -1,0 +1,76 @@
+"""The tiled all-pairs Coulomb kernels against dense numpy sums, across tile boundaries.
+
+The kernels visit each pair of distinct tiles once (TILE nodes each) and a
+tile with itself as a row pass, so sizes below, at and just past one and two
+tiles cover the diagonal tiles, the partner tiles and a short last tile.
+"""
+
+import numpy as np
+import pytest
+
+from gossamer_plugins.coulomb_kernels import TILE, all_pairs_action, all_pairs_forces
+
+K_E = 8.9875517923e9
+SIZES = [1, 2, TILE - 1, TILE, TILE + 1, 2 * TILE + 3, 5 * TILE - 7]
+
+
+def cloud(n: int, seed: int):
+    """n charged nodes in a 1 cm box 0.3 m from the origin (the bundle's scale), charges 5-25 pC."""
+    rng = np.random.default_rng(seed)
+    x = np.array([0.0, 0.0, 0.3]) + 0.01 * rng.random((n, 3))
+    return x, 1e-11 * (0.5 + 2.0 * rng.random(n)), rng.standard_normal((n, 3))
+
+
+def dense(x, charge, d):
+    """Forces (N) and the action (dF/dx) d (N per unit of d) of every pair, as n x n arrays."""
+    r = x[:, None, :] - x[None, :, :]
+    dist = np.linalg.norm(r, axis=2)
+    np.fill_diagonal(dist, np.inf)
+    c3 = K_E * charge[:, None] * charge[None, :] / dist ** 3
+    forces = np.einsum("ik,ikc->ic", c3, r)
+    u = d[:, None, :] - d[None, :, :]
+    c5 = 3.0 * c3 / dist ** 2 * np.einsum("ikc,ikc->ik", r, u)
+    action = np.einsum("ik,ikc->ic", c3, u) - np.einsum("ik,ikc->ic", c5, r)
+    return forces, action, dist
+
+
+@pytest.mark.parametrize("n", SIZES)
+@pytest.mark.parametrize("refine", [False, True])
+def test_forces_and_close_count_match_the_dense_sums(n, refine):
+    x, charge, d = cloud(n, seed=n)
+    reference, _, dist = dense(x, charge, d)
+    forces, close = all_pairs_forces(*np.ascontiguousarray(x.T), charge, K_E, 1e-6, refine)
+    scale = np.abs(reference).max() if n > 1 else 1.0
+    # Double precision: the sums of up to 313 terms round at ~1e-15 of the largest force.
+    np.testing.assert_allclose(forces, reference, rtol=0, atol=1e-12 * scale)
+    assert close == np.count_nonzero(dist < 1e-3)  # each close pair twice: both orders of the n x n array
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_double_precision_action_matches_the_dense_sums(n):
+    x, charge, d = cloud(n, seed=100 + n)
+    _, reference, _ = dense(x, charge, d)
+    zero = np.zeros(n)
+    action = all_pairs_action(*np.ascontiguousarray(x.T), zero, zero, zero, charge, K_E,
+                              *np.ascontiguousarray(d.T), 1.0)
+    scale = np.abs(reference).max() if n > 1 else 1.0
+    np.testing.assert_allclose(action, reference, rtol=0, atol=1e-12 * scale)
+
+
+@pytest.mark.parametrize("n", SIZES)
+def test_single_precision_action_matches_the_dense_sums(n):
+    x, charge, d = cloud(n, seed=200 + n)
+    _, reference, _ = dense(x, charge, d)
+    # As the Coulomb term hands it over: O(1) data, positions as high and low float32 parts.
+    centre, span = x.mean(axis=0), np.abs(x - x.mean(axis=0)).max() or 1.0
+    scaled = (x - centre) / span
+    high = scaled.astype(np.float32)
+    low = (scaled - high).astype(np.float32)
+    q_max = charge.max()
+    action = all_pairs_action(*np.ascontiguousarray(high.T), *np.ascontiguousarray(low.T),
+                              (charge / q_max).astype(np.float32), K_E * q_max ** 2 / span ** 3,
+                              *np.ascontiguousarray(d.T, dtype=np.float32), np.float32(1.0))
+    scale = np.abs(reference).max() if n > 1 else 1.0
+    # Each pair in single precision (eps 6e-8), summed over tiles in double: measured 1e-7 to 4e-7 of
+    # the largest entry at 800-10,000 nodes; 1e-5 leaves room for the near pairs of a random cloud.
+    np.testing.assert_allclose(action, reference, rtol=0, atol=1e-5 * scale)
