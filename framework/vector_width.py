@@ -3,11 +3,13 @@
 LLVM tunes processors with AVX-512 (Skylake-SP, Ice Lake, Sapphire Rapids)
 to prefer 256-bit vectors, so the all-pairs Coulomb kernels, whose inner
 loops are pure reductions, ran at half the width the hardware offers. With
-the preference lifted, at 10,000 nodes (`benchmarks/kernels.py`, two
-measurements each): the single-precision Jacobian action 58-91 against
-145-151 ms, the double-precision one 184-226 against 304-313 ms, and the
-forces, whose inverse distance is then refined from single precision's
-estimate (``all_pairs_forces(..., refine)``), 108-121 against 173-186 ms.
+the preference lifted, at 10,000 nodes (`benchmarks/kernels.py`, the tiled
+kernels): the single-precision Jacobian action 62 against 74 ms, the
+double-precision one 112 against 129 ms, and the forces, whose inverse
+distance is then refined from single precision's estimate
+(``all_pairs_forces(..., refine)``), 69 against 89 ms (before the tiles,
+with each pair visited twice: 58-91 against 145-151, 184-226 against
+304-313 and 108-121 against 173-186 ms).
 The same loops, summed in another order, agree to rounding.
 
 The price: code that runs 512-bit instructions now and then among Python
