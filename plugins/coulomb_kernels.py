@@ -167,10 +167,10 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     sums, which lie contiguous in a tile-long array, so the inner loop still
     vectorises; a tile with itself is a row pass (each pair twice, the
     pair's own row i = k adding zero through a select, not a branch).
-    Against one row pass over all n (each pair twice), 68 against 85 ms in
-    single precision and 136 against 193 ms in double at 10,000 nodes, 0.46
-    against 0.54 and 0.89 against 1.24 ms at 800. The near pairs are then
-    taken out with :func:`pair_action`.
+    Against one row pass over all n (each pair twice), 74 against 82 ms in
+    single precision and 129 against 186 ms in double at 10,000 nodes, 0.47
+    against 0.53 and 0.87 against 1.20 ms at 800 (`benchmarks/kernels.py`).
+    The near pairs are then taken out with :func:`pair_action`.
 
     All arrays have the precision of ``one`` (1.0 as float64 or float32),
     which sets the precision of the pairs; the sums over tiles are in
@@ -260,9 +260,10 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
 
     In tiles of TILE nodes, as :func:`all_pairs_action`: each pair of
     distinct tiles once, a tile with itself as a row pass; at 10,000 nodes
-    87 against 155 ms for one row pass over all n, which visits each pair
-    twice, and 258 ms for one pass over the upper triangle whose partner
-    sums span the whole array (`benchmarks/kernels.py`, 256-bit vectors).
+    89 against 156 ms for one row pass over all n, which visits each pair
+    twice (`benchmarks/kernels.py`, 256-bit vectors), and 258 ms for a
+    scratch pass over the upper triangle whose partner sums span the whole
+    array.
     A closest-pair search would not vectorise (a floating-point min keeps
     its NaN order), so the pass counts the pairs closer than the limit
     instead, an integer sum; each pair (i, k) with r2 < limit2 counts
