@@ -124,11 +124,12 @@ def spider_block(sim, q: np.ndarray, layers: int) -> sp.csr_matrix:
 
     Less the pairs the lean LU holds already (Coulomb's ``spider_layers``).
     """
+    from gossamer_plugins.coulomb import along_threads
     from gossamer_plugins.coulomb_kernels import in_spider_crowd
 
     scene = sim.scene
     node = np.arange(1, scene.n_nodes)
-    along = (node - 1) % scene.nodes_per_thread
+    along = along_threads(scene, node)
     nodes, along = node[along < layers], along[along < layers]
     a, b = np.triu_indices(nodes.size, k=1)
     thread = scene.node_thread[nodes]
