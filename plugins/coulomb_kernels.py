@@ -173,8 +173,9 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     The near pairs are then taken out with :func:`pair_action`.
 
     All arrays have the precision of ``one`` (1.0 as float64 or float32),
-    which sets the precision of the pairs; the sums over tiles are in
-    double precision. Each position comes as a high part h and a low part l
+    which sets the precision of the pairs and of the sums within a tile
+    (a row's over one tile, a partner tile's over one tile's rows); the
+    sums over tiles are in double precision. Each position comes as a high part h and a low part l
     (x = h + l, l = 0 in double precision), and a pair's r is (h_i - h_k) +
     (l_i - l_k): the rounding of the positions then errs by eps |r|, not
     eps |x|, so close pairs far from the origin keep single precision's
@@ -269,7 +270,8 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     instead, an integer sum; each pair (i, k) with r2 < limit2 counts
     twice. With ``refine`` the inverse distance starts from single
     precision's reciprocal square root and takes two Newton steps in double
-    precision (relative error 2^-14 -> 5e-9 -> 4e-17): that pays with
+    precision (relative error about 2e-7 -> 1e-13 -> 4e-16, the last
+    double precision's rounding, for r^2 from 1e-14 to 1e6 m^2): that pays with
     512-bit vectors only (:mod:`gossamer.vector_width`). Distances beyond
     single precision's range (below 1e-19 m, where forces are refused
     anyway, or above 1e19 m) are not for it. The near pairs' share is taken

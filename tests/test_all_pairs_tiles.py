@@ -11,7 +11,7 @@ import pytest
 from gossamer_plugins.coulomb_kernels import TILE, all_pairs_action, all_pairs_forces
 
 K_E = 8.9875517923e9
-SIZES = [1, 2, TILE - 1, TILE, TILE + 1, 2 * TILE + 3, 5 * TILE - 7]
+SIZES = [0, 1, 2, TILE - 1, TILE, TILE + 1, 2 * TILE - 1, 2 * TILE, 2 * TILE + 3, 5 * TILE - 7]
 
 
 def cloud(n: int, seed: int):
@@ -19,6 +19,33 @@ def cloud(n: int, seed: int):
     rng = np.random.default_rng(seed)
     x = np.array([0.0, 0.0, 0.3]) + 0.01 * rng.random((n, 3))
     return x, 1e-11 * (0.5 + 2.0 * rng.random(n)), rng.standard_normal((n, 3))
+
+
+def close_threads(seed: int, per: int = 100):
+    """Two straight threads of ``per`` nodes, 100 um apart, tilted, 0.3 m long, far from the origin and
+    from their centre, the second's nodes shifted along the thread by up to 0.2 mm: each close pair
+    lies in two different tiles and differs in every coordinate."""
+    rng = np.random.default_rng(seed)
+    along = np.array([1.0, 0.3, 1.0]) / np.linalg.norm([1.0, 0.3, 1.0])
+    across = np.cross(along, [0.0, 1.0, 0.0])
+    across /= np.linalg.norm(across)
+    first = np.array([0.1, 0.0, 0.3]) + np.linspace(0.0, 0.3, per)[:, None] * along
+    second = first + 1e-4 * across + (2e-4 * rng.random(per))[:, None] * along
+    x = np.concatenate([first, second])
+    return x, np.full(2 * per, 2.5e-11), rng.standard_normal(x.shape)
+
+
+def single_precision(x, charge, d):
+    """The single-precision pass as the Coulomb term hands it over: O(1) data, positions as high and low parts."""
+    centre = x.mean(axis=0) if len(x) else np.zeros(3)
+    span = np.abs(x - centre).max() if len(x) else 1.0
+    scaled = (x - centre) / (span or 1.0)
+    high = scaled.astype(np.float32)
+    low = (scaled - high).astype(np.float32)
+    q_max = charge.max() if charge.size else 1.0
+    return all_pairs_action(*np.ascontiguousarray(high.T), *np.ascontiguousarray(low.T),
+                            (charge / q_max).astype(np.float32), K_E * q_max ** 2 / (span or 1.0) ** 3,
+                            *np.ascontiguousarray(d.T, dtype=np.float32), np.float32(1.0))
 
 
 def dense(x, charge, d):
@@ -61,16 +88,16 @@ def test_double_precision_action_matches_the_dense_sums(n):
 def test_single_precision_action_matches_the_dense_sums(n):
     x, charge, d = cloud(n, seed=200 + n)
     _, reference, _ = dense(x, charge, d)
-    # As the Coulomb term hands it over: O(1) data, positions as high and low float32 parts.
-    centre, span = x.mean(axis=0), np.abs(x - x.mean(axis=0)).max() or 1.0
-    scaled = (x - centre) / span
-    high = scaled.astype(np.float32)
-    low = (scaled - high).astype(np.float32)
-    q_max = charge.max()
-    action = all_pairs_action(*np.ascontiguousarray(high.T), *np.ascontiguousarray(low.T),
-                              (charge / q_max).astype(np.float32), K_E * q_max ** 2 / span ** 3,
-                              *np.ascontiguousarray(d.T, dtype=np.float32), np.float32(1.0))
     scale = np.abs(reference).max() if n > 1 else 1.0
-    # Each pair in single precision (eps 6e-8), summed over tiles in double: measured 1e-7 to 4e-7 of
-    # the largest entry at 800-10,000 nodes; 1e-5 leaves room for the near pairs of a random cloud.
-    np.testing.assert_allclose(action, reference, rtol=0, atol=1e-5 * scale)
+    # Each pair in single precision (eps 6e-8), summed over tiles in double: measured 1e-7 to 5e-7 of
+    # the largest entry here and at 800-10,000 nodes; the bound of tests/test_single_precision.py.
+    np.testing.assert_allclose(single_precision(x, charge, d), reference, rtol=0, atol=2e-6 * scale)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_single_precision_action_keeps_close_pairs_across_tiles(seed):
+    """Close pairs far from the centre need the positions' low parts in the partner tiles too:
+    5e-7 to 8e-7 of the largest entry with them, 8e-5 to 1.1e-4 without (measured)."""
+    x, charge, d = close_threads(seed)
+    _, reference, _ = dense(x, charge, d)
+    np.testing.assert_allclose(single_precision(x, charge, d), reference, rtol=0, atol=2e-6 * np.abs(reference).max())
