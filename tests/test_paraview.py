@@ -28,6 +28,21 @@ pytestmark = pytest.mark.skipif(
 
 TINY = tiny_case(nodes=8, every=0.005)
 SIZE = (400, 600)
+# Xvfb now and then refuses pvbatch's first OpenGL window (SIGABRT in vtkXOpenGLRenderWindow::
+# CreateAWindow, before the script runs: 1 of 11 runs on 2026-12-17): such a run is started again.
+WINDOW_REFUSED = "CreateAWindow"
+TRIES = 3
+
+
+def pvbatch(arguments: list[str]) -> subprocess.CompletedProcess:
+    """pvbatch under xvfb-run with ParaView's own Python; a run whose window Xvfb refused is repeated."""
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
+    for _ in range(TRIES):
+        result = subprocess.run([XVFB_RUN, "-a", PVBATCH, *arguments], capture_output=True, text=True,
+                                timeout=300, env=env)
+        if result.returncode == 0 or WINDOW_REFUSED not in result.stderr:
+            break
+    return result
 
 
 def test_paraview_reads_the_series_and_draws_tubes(tmp_path):
@@ -39,10 +54,8 @@ def test_paraview_reads_the_series_and_draws_tubes(tmp_path):
     assert made.returncode == 0, made.stderr
 
     shot, info_file = tmp_path / "paraview.png", tmp_path / "paraview.json"
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
-    result = subprocess.run([XVFB_RUN, "-a", PVBATCH, str(SCRIPT), str(run), "--screenshot", str(shot),
-                             "--info", str(info_file), "--size", *map(str, SIZE), "--color-by", "tension"],
-                            capture_output=True, text=True, timeout=300, env=env)
+    result = pvbatch([str(SCRIPT), str(run), "--screenshot", str(shot), "--info", str(info_file),
+                      "--size", *map(str, SIZE), "--color-by", "tension"])
     if "No module named 'paraview'" in result.stderr:
         pytest.fail("pvbatch cannot import paraview.simple: install Debian's python3-paraview "
                     "(the paraview package only recommends it)")
