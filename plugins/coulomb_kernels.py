@@ -158,6 +158,18 @@ def inverse_distance(r2, refine):
     return 1.0 / np.sqrt(r2)
 
 
+@njit(inline="always")
+def pair_share(rx, ry, rz, ux, uy, uz, qq, inv, three):
+    """K (d_i - d_k) of one pair, r = x_i - x_k and u = d_i - d_k: c3 u - 3 c3 (r.u)/|r|^2 r, c3 = qq/|r|^3.
+
+    ``inv`` is 1/|r| (zero for a row's own pair, which then adds nothing); ``three`` in the pass's precision.
+    """
+    inv2 = inv * inv
+    c3 = qq * inv2 * inv
+    c5 = three * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
+    return c3 * ux - c5 * rx, c3 * uy - c5 * ry, c3 * uz - c5 * rz
+
+
 @njit(**FAST)
 def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     """The Jacobian action (dF/dx) d (n, 3) of every pair i != k, near ones included.
@@ -203,12 +215,10 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
                 rz = (zi - kz[k]) + (zl - kzl[k])
                 ux, uy, uz = ui - kdx[k], vi - kdy[k], wi - kdz[k]
                 inv = one / np.sqrt(rx * rx + ry * ry + rz * rz) if k != own else zero
-                inv2 = inv * inv
-                c3 = qi * kq[k] * inv2 * inv
-                c5 = three * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
-                ax += c3 * ux - c5 * rx
-                ay += c3 * uy - c5 * ry
-                az += c3 * uz - c5 * rz
+                tx, ty, tz = pair_share(rx, ry, rz, ux, uy, uz, qi * kq[k], inv, three)
+                ax += tx
+                ay += ty
+                az += tz
             sx[i] += ax
             sy[i] += ay
             sz[i] += az
@@ -230,10 +240,7 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
                     rz = (zi - kz[k]) + (zl - kzl[k])
                     ux, uy, uz = ui - kdx[k], vi - kdy[k], wi - kdz[k]
                     inv = one / np.sqrt(rx * rx + ry * ry + rz * rz)
-                    inv2 = inv * inv
-                    c3 = qi * kq[k] * inv2 * inv
-                    c5 = three * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
-                    tx, ty, tz = c3 * ux - c5 * rx, c3 * uy - c5 * ry, c3 * uz - c5 * rz
+                    tx, ty, tz = pair_share(rx, ry, rz, ux, uy, uz, qi * kq[k], inv, three)
                     ax += tx
                     ay += ty
                     az += tz
