@@ -88,7 +88,9 @@ class Assembler:
         rows_global = np.concatenate(rows)
         self.coo_rows = self.free_index[rows_global].astype(np.int32)
         self.coo_cols = self.free_index[np.concatenate(cols)].astype(np.int32)
-        self.value_scale = 1.0 / self.row_scale[rows_global]
+        # Each COO value is -dF/dq (mass/dt^2 for the first n_free) over its row's scale: the sign goes in here.
+        self.value_scale = -1.0 / self.row_scale[rows_global]
+        self.value_scale[: self.free.size] *= -1.0
         self.n_values = offset
         dropped = np.concatenate(dropped)
         # COO entries of the lean preconditioner (None: it would be the full one).
@@ -168,15 +170,18 @@ class Assembler:
         """Scaled residual and the matching COO values of the scaled Jacobian."""
         total = np.zeros(self.scene.ndof)
         values = np.empty(self.n_values)
-        values[: self.n_free] = self.inertia_mass / step.dt ** 2
+        scale = self.value_scale
+        np.multiply(self.inertia_mass / step.dt ** 2, scale[: self.n_free], out=values[: self.n_free])
         for block, force, jac in self.evaluate_terms(q, step, jacobian=True):
             total += np.bincount(block.flat, weights=np.ravel(force), minlength=self.scene.ndof)
             if block.size:
-                values[block.offset: block.offset + block.size] = -np.ravel(jac)
+                span = slice(block.offset, block.offset + block.size)
+                np.multiply(np.ravel(jac), scale[span], out=values[span])
         r = self.inertia(q, step) - total
         scaled = r[self.free] / self.row_scale[self.free]
-        values *= self.value_scale
-        if not (np.all(np.isfinite(scaled)) and np.all(np.isfinite(values))):
+        # The sum is finite where every value is (it is cheaper than the test of each; checked on overflow).
+        finite = np.isfinite(values.sum()) or np.all(np.isfinite(values))
+        if not (np.all(np.isfinite(scaled)) and finite):
             self.raise_non_finite(q, step)
         return scaled, values
 
