@@ -5,7 +5,8 @@
 Prints the set-up time (scene, terms, pattern, LU ordering), each force term's
 evaluation with its Jacobian, the whole residual and Jacobian, one LU
 factorisation of the sparse part and, for Newton-Krylov, of the lean
-preconditioner's part, one matrix-free Jacobian action (uniform charge above
+preconditioner's part (PETSc's LU, and the substructured LU where the run
+takes it), one matrix-free Jacobian action (uniform charge above
 100 charged nodes or 25 on a thread), exact and at the accuracy GMRES asks
 for, and the peak memory; with ``--ring``, the ring preconditioner's build
 and solve. One core; no time step is taken, so even S100u answers in about two minutes.
@@ -72,8 +73,9 @@ def main(argv=None) -> int:
     PETSc = sim.solver.PETSc
     solver, assembler = sim.solver, sim.assembler
     ordering = solver.options["pc_factor_mat_ordering_type"]
+    taken = "substructured lean LU" if solver.lean_lu is not None else f"preconditioner LU ordering {ordering}"
     print(f"{args.scene}: {assembler.n_free} unknowns, {assembler.n_values} Jacobian entries; set-up "
-          f"{time.perf_counter() - t0:.2f} s (preconditioner LU ordering {ordering}); peak {peak_mb():.0f} MB")
+          f"{time.perf_counter() - t0:.2f} s ({taken}); peak {peak_mb():.0f} MB")
     integ = sim.integrator
     step = integ.context(integ.dt)
     for term in sim.terms:
@@ -91,10 +93,23 @@ def main(argv=None) -> int:
     solver.J.assemble()
     _, full_options = solver.full_snes()
     factors = [("LU factorisation", solver.J, full_options["pc_factor_mat_ordering_type"])]
-    if solver.P_lean is not None:  # the lean preconditioner: no near pairs between threads
-        solver.P_lean.setValuesCOO(values.take(solver.lean_index), addv=insert)
-        solver.P_lean.assemble()
-        factors.append(("lean LU", solver.P_lean, ordering))
+    if solver.lean_index is not None:  # the lean preconditioner: no near pairs between threads
+        lean = solver.P_lean
+        if lean is None:  # the run takes the substructured LU: PETSc's for comparison
+            lean = solver.coo_matrix(assembler.coo_rows[solver.lean_index], assembler.coo_cols[solver.lean_index])
+            ordering = solver.cheapest_ordering(assembler.coo_rows[solver.lean_index],
+                                                assembler.coo_cols[solver.lean_index])
+        t0 = time.perf_counter()
+        lean.setValuesCOO(values.take(solver.lean_index), addv=insert)
+        lean.assemble()
+        print(f"  {'lean values (take, COO)':20s} {1e3 * (time.perf_counter() - t0):9.2f} ms")
+        factors.append(("lean LU", lean, ordering))
+    if solver.lean_lu is not None:
+        sub = solver.lean_lu
+        print(f"  {'substructured LU':20s} {best_ms(lambda: sub.factor(values), args.repeats):9.2f} ms "
+              f"(from the COO values; {solver.lean_lu_note})")
+        r = np.ones(assembler.n_free)
+        print(f"  {'substructured solve':20s} {best_ms(lambda: sub.solve(r), args.repeats):9.2f} ms")
     for label, matrix, matrix_ordering in factors:
         ksp = PETSc.KSP().create(comm=PETSc.COMM_SELF)
         ksp.setOperators(matrix)
@@ -113,6 +128,8 @@ def main(argv=None) -> int:
         x = b.duplicate()
         print(f"  {label.split()[0] + ' solve':20s} {best_ms(lambda: ksp.solve(b, x), args.repeats):9.2f} ms")
         ksp.destroy()
+        if matrix is not solver.J and matrix is not solver.P_lean:
+            matrix.destroy()              # the comparison's own matrix
     if assembler.matrix_free:
         du = np.random.default_rng(0).standard_normal(assembler.n_free)
         for label, rtol in (("Jacobian action", 0.0), ("action for GMRES", solver.action_rtol)):

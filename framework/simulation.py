@@ -120,6 +120,11 @@ class Simulation:
         lines.append("active terms: " + ", ".join(t.name for t in self.terms))
         for name, reason in self.left_out.items():
             lines.append(f"left out: {name} ({reason})")
+        if self.solver.lean_lu is not None:
+            lines.append(f"lean preconditioner: substructured LU ({self.solver.lean_lu_note})")
+        elif self.solver.P_lean is not None:
+            lines.append("lean preconditioner: PETSc's sparse LU" +
+                         (f" (not substructured: {self.solver.lean_lu_note})" if self.solver.lean_lu_note else ""))
         return "\n".join(lines)
 
     def current_context(self, dt: float) -> StepContext:

@@ -40,6 +40,7 @@ import scipy.sparse.linalg as sla
 
 from .errors import CaseError
 from .ring import RingPreconditioner
+from .substructure import SubstructuredLU, thread_band_keys
 
 
 def init_petsc(argv=None):
@@ -148,22 +149,37 @@ class NewtonSolver:
             self.operator = JacobianOperator(self)
             self.A = PETSc.Mat().createPython([n, n], context=self.operator, comm=comm)
             self.A.setUp()
+        self.given = flatten_options(solver_config.get("petsc", {}))
         keep = assembler.lean_keep if assembler.matrix_free else None
         # COO values of the lean preconditioner, as indices (a take is 3x faster than a mask).
         self.lean_index = None
-        self.P_lean = None
+        self.P_lean = None     # PETSc's matrix for its sparse LU of the lean share, or
+        self.lean_lu = None    # the substructured LU of it (threads as bands, the crowd dense)
+        self.lean_lu_note = ""
+        self.lean_lu_failed = False   # a factorisation of the substructured LU met a zero or non-finite pivot
         if keep is not None and solver_config["preconditioner"] in ("lean", "ring"):
             self.lean_index = np.flatnonzero(keep)
-            self.P_lean = self.coo_matrix(assembler.coo_rows[self.lean_index], assembler.coo_cols[self.lean_index])
+            rows, cols = assembler.coo_rows[self.lean_index], assembler.coo_cols[self.lean_index]
+            pc_given = [name for name in [*self.given, *PETSc.Options().getAll()]
+                        if name.removeprefix(PREFIX).startswith("pc_")]
+            if solver_config["lean_lu"] == "petsc":
+                self.lean_lu_note = 'lean_lu = "petsc"'
+            elif pc_given:
+                self.lean_lu_note = f"PETSc options {', '.join(sorted(set(pc_given)))} given"
+            else:
+                thread, key = thread_band_keys(assembler.scene, assembler.free)
+                self.lean_lu, self.lean_lu_note = SubstructuredLU.plan(n, rows, cols, thread, key,
+                                                                       source=self.lean_index)
+            if self.lean_lu is None:
+                self.P_lean = self.coo_matrix(rows, cols)
         self.fallback = solver_config["fallback"]
         self.fallback_max_cost = solver_config["fallback_max_cost"]
         self.factor_work = {}  # "lean"/"full": counted LU multiply-adds of the ordering taken (if counted)
-        self.given = flatten_options(solver_config.get("petsc", {}))
         self.line_search = solver_config["line_search"]
         self.ring_max_linear = solver_config["ring_max_linear"]
-        self.lean_active = self.P_lean is not None
-        P = self.P_lean if self.lean_active else self.J
-        self.snes, self.options = self.build_snes(P)
+        self.has_lean = self.P_lean is not None or self.lean_lu is not None
+        self.lean_active = self.has_lean
+        self.snes, self.options = self.build_snes(self.J if self.P_lean is None else self.P_lean, lean=self.has_lean)
         self.ring = self.snes_ring = self.options_ring = None
         if solver_config["preconditioner"] == "ring" and self.operator is not None:
             self.ring = RingPreconditioner(assembler)
@@ -214,11 +230,13 @@ class NewtonSolver:
         M.setPreallocationCOO(rows.astype(PETSc.IntType), cols.astype(PETSc.IntType))
         return M
 
-    def build_snes(self, P, ring: bool = False):
+    def build_snes(self, P, ring: bool = False, lean: bool = False):
         """A SNES on this solver's function with preconditioner matrix P; (snes, its options).
 
-        With ``ring``, GMRES is preconditioned by the ring preconditioner (a PETSc python PC) and P unused.
+        With ``ring``, GMRES is preconditioned by the ring preconditioner (a PETSc python PC) and P unused;
+        with ``lean`` and a substructured lean LU, by that LU (a python PC too).
         """
+        substructured = lean and self.lean_lu is not None
         PETSc, assembler = self.PETSc, self.assembler
         snes = PETSc.SNES().create(comm=PETSc.COMM_SELF)
         snes.setOptionsPrefix(PREFIX)
@@ -240,9 +258,13 @@ class NewtonSolver:
             # single-precision action (1e-7 of J d) cannot stall as it did the preconditioned one.
             defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-4", "ksp_max_it": "100",
                              "ksp_gmres_restart": "100", "ksp_pc_side": "right"})
-        if not ring and "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
+        if substructured:
+            if self.fallback:  # the fallback's rule weighs the full LU's counted work against PETSc's lean one
+                keep = self.lean_index
+                self.cheapest_ordering(assembler.coo_rows[keep], assembler.coo_cols[keep])
+                self.factor_work["lean"] = min(self.factor_flops.values())
+        elif not ring and "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
                 PREFIX + "pc_factor_mat_ordering_type"):
-            lean = P is self.P_lean
             keep = self.lean_index if lean else slice(None)
             defaults["pc_factor_mat_ordering_type"] = self.cheapest_ordering(
                 assembler.coo_rows[keep], assembler.coo_cols[keep])
@@ -258,10 +280,11 @@ class NewtonSolver:
             raise CaseError(assembler.scene.case_source, "solver.petsc",
                             f"PETSc refused the solver options (PETSc error {error.ierr})",
                             "check the option names and values (gossamer run CASE -gossamer_help lists them)") from None
-        if ring:
+        if ring or substructured:
             pc = snes.getKSP().getPC()
             pc.setType(PETSc.PC.Type.PYTHON)
-            pc.setPythonContext(RingContext(self))
+            # The ring is looked up per call: leave_ring() frees it.
+            pc.setPythonContext(SolveContext((lambda r: self.ring.solve(r)) if ring else self.lean_lu.solve))
         if self.operator is not None:
             self.action_rtol = ACTION_SHARE * snes.getKSP().getTolerances()[0]
         return snes, defaults
@@ -323,6 +346,9 @@ class NewtonSolver:
             A.assemble()
         if self.ring_active:
             self.ring.build(values, self.operator.q)
+        elif self.lean_active and self.lean_lu is not None:
+            # A failed factorisation solves to NaN: GMRES fails, and the solve falls back or the step is rejected.
+            self.lean_lu_failed |= not self.lean_lu.factor(values)
         elif self.lean_active:
             self.P_lean.setValuesCOO(values.take(self.lean_index), addv=insert)
             self.P_lean.assemble()
@@ -359,8 +385,9 @@ class NewtonSolver:
         self.x.setArray(guess[free] - step.q_old[free])
         # With the fallback a run's first step, where the threads fly apart from rest, takes the full LU
         # (the ring, where chosen, is exact there).
-        self.lean_active = self.P_lean is not None and (step.t_old > 0.0 or not self.fallback or self.ring_active)
+        self.lean_active = self.has_lean and (step.t_old > 0.0 or not self.fallback or self.ring_active)
         iterations, linear_iterations, fallback = 0, 0, False
+        self.lean_lu_failed = False
         if self.ring_active:
             snes, options = self.snes_ring, self.options_ring
         else:
@@ -393,7 +420,8 @@ class NewtonSolver:
             converged=reason > 0 and self._error is None,
             iterations=iterations,
             linear_iterations=linear_iterations,
-            reason=reason_name(self.PETSc, reason),
+            reason=reason_name(self.PETSc, reason) + (" (the substructured lean LU met a zero or non-finite "
+                                                      "pivot)" if self.lean_lu_failed else ""),
             residual=float(self.last_residual),
             error=self._error,
             fallback=fallback,
@@ -427,14 +455,15 @@ class NewtonSolver:
             obj.destroy()
 
 
-class RingContext:
-    """PETSc python-PC context: y = P^-1 x with the solver's ring preconditioner (built in ``_jacobian``)."""
+class SolveContext:
+    """PETSc python-PC context: y = P^-1 x by ``solve`` (the ring's, or the substructured lean LU's; built in
+    ``_jacobian``)."""
 
-    def __init__(self, solver: NewtonSolver):
-        self.solver = solver
+    def __init__(self, solve):
+        self.solve = solve
 
     def apply(self, pc, x, y):
-        y.setArray(self.solver.ring.solve(x.getArray(readonly=True)))
+        y.setArray(self.solve(x.getArray(readonly=True)))
 
 
 class JacobianOperator:

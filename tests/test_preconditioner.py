@@ -73,7 +73,7 @@ def test_lean_and_full_preconditioners_reach_the_same_states():
     n3 = 3 * full_sim.scene.n_nodes
     for squeeze in (False, True):
         sim, lean = run("lean", squeeze_lean=squeeze)
-        assert sim.solver.P_lean is not None
+        assert sim.solver.has_lean
         assert np.max(np.abs(sim.integrator.q[:n3] - full_sim.integrator.q[:n3])) < 1e-6
         assert lean["steps"] == full["steps"] and lean["rejected_steps"] == full["rejected_steps"]
         if squeeze:
