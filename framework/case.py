@@ -126,11 +126,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
                               "threads out of the LU (the operator keeps them); full keeps them; ring starts on "
                               "the block-circulant ring preconditioner (exact while the threads keep their start "
                               "polygon's symmetry) and goes on with lean", None, ("lean", "full", "ring")),
-        "lean_lu": Key("str", "auto", "-", "lean preconditioner's factorisation: auto factors each thread as "
-                       "a band and the spider's crowd as one dense block (gossamer.substructure) where the "
-                       "pattern allows and [solver.petsc] sets no pc_ option, else PETSc's sparse LU; petsc: "
-                       "always PETSc's sparse LU", None,
-                       ("auto", "petsc")),
+        "lean_lu": Key("str", "auto", "-", "lean preconditioner's factorisation: substructured factors each "
+                       "thread as a band and the spider's crowd as one dense block (gossamer.substructure) where "
+                       "the pattern allows and no pc_ PETSc option is given, else PETSc's sparse LU; auto: "
+                       "substructured from a crowd of 150 DOFs (S32u, S100u), PETSc's LU below; petsc: always "
+                       "PETSc's sparse LU", None, ("auto", "substructured", "petsc")),
         "ring_max_linear": Key("float", 10.0, "-", "ring: leave it for the lean LU after a solve with more GMRES "
                                "iterations per Newton iteration than this, or one whose GMRES needs more than 3 "
                                "times this for one Newton system (that solve goes on with the lean LU)", positive),

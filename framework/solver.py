@@ -60,6 +60,11 @@ PREFIX = "gossamer_"
 ACTION_SHARE = 0.1  # the matrix-free action's accepted relative error, as a share of GMRES's rtol
 FUSED_LINE_SEARCHES = ("basic", "bt")  # the Jacobian is wanted at the last point the line search evaluates
 ORDERINGS = ("nd", "rcm")  # LU orderings tried on each pattern (see NewtonSolver.cheapest_ordering)
+# lean_lu = "auto" substructures the lean LU from an interface of this many DOFs (gossamer.substructure).
+# Below, PETSc's LU of the small dense crowd costs less than the python preconditioner's calls: S2u (15
+# interface DOFs) 0.42-0.47 against 0.36 s, S8u (51) 1.60-1.66 against 1.57 s; S32u (195) 4.5 against
+# 8.8 ms per factorisation with its values, S100u (603) 24-40 against 69-85 ms.
+SUBSTRUCTURED_FROM = 150
 RING_GMRES_CAP = 3.0  # ring: GMRES iterations per Newton system at most, in units of ring_max_linear
 
 
@@ -170,6 +175,11 @@ class NewtonSolver:
                 thread, key = thread_band_keys(assembler.scene, assembler.free)
                 self.lean_lu, self.lean_lu_note = SubstructuredLU.plan(n, rows, cols, thread, key,
                                                                        source=self.lean_index)
+                small = self.lean_lu is not None and self.lean_lu.n_interface < SUBSTRUCTURED_FROM
+                if small and solver_config["lean_lu"] == "auto":
+                    self.lean_lu_note = (f"an interface of {self.lean_lu.n_interface} DOFs, below "
+                                         f"{SUBSTRUCTURED_FROM}, where PETSc's LU is as fast")
+                    self.lean_lu = None
             if self.lean_lu is None:
                 self.P_lean = self.coo_matrix(rows, cols)
         self.fallback = solver_config["fallback"]

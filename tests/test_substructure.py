@@ -128,7 +128,7 @@ def uniform_case(lean_lu, petsc=None):
 
 
 def test_the_lean_preconditioner_of_a_scene_is_solved_exactly():
-    sim = Simulation(uniform_case("auto"), echo=False)
+    sim = Simulation(uniform_case("substructured"), echo=False)
     solver, assembler = sim.solver, sim.assembler
     assert solver.lean_lu is not None and solver.P_lean is None, solver.lean_lu_note
     assert solver.snes.getKSP().getPC().getType() == "python"     # GMRES's preconditioner: the lean LU's solve
@@ -148,12 +148,12 @@ def test_the_lean_preconditioner_of_a_scene_is_solved_exactly():
 
 def test_substructured_and_petsc_lean_lu_take_the_same_steps():
     runs = {}
-    for lean_lu in ("auto", "petsc"):
+    for lean_lu in ("substructured", "petsc"):
         sim = Simulation(uniform_case(lean_lu), echo=False)
         summary = sim.run()
         assert summary["status"] == "finished", summary["message"]
         runs[lean_lu] = (sim, summary)
-    (sub_sim, sub), (petsc_sim, petsc) = runs["auto"], runs["petsc"]
+    (sub_sim, sub), (petsc_sim, petsc) = runs["substructured"], runs["petsc"]
     assert sub_sim.solver.lean_lu is not None and petsc_sim.solver.lean_lu is None
     assert petsc_sim.solver.P_lean is not None
     assert "lean preconditioner: substructured LU (4 thread bands" in sub_sim.describe()
@@ -168,13 +168,13 @@ def test_substructured_and_petsc_lean_lu_take_the_same_steps():
 
 
 def test_petsc_options_for_the_preconditioner_keep_petscs_lu():
-    sim = Simulation(uniform_case("auto", petsc={"pc_factor_mat_ordering_type": "rcm"}), echo=False)
+    sim = Simulation(uniform_case("substructured", petsc={"pc_factor_mat_ordering_type": "rcm"}), echo=False)
     assert sim.solver.lean_lu is None and sim.solver.P_lean is not None
     assert "PETSc options pc_factor_mat_ordering_type given" in sim.describe()
 
 
 def test_a_failed_factorisation_falls_back_to_the_full_lu_and_says_why():
-    sim = Simulation(uniform_case("auto"), echo=False)
+    sim = Simulation(uniform_case("substructured"), echo=False)
     lu = sim.solver.lean_lu
     real_factor, calls = lu.factor, []
 
@@ -192,3 +192,14 @@ def test_a_failed_factorisation_falls_back_to_the_full_lu_and_says_why():
     record, rejected = integ.advance(1e-4)      # the second: lean, whose first factorisation fails
     assert calls == [0] and record.fallback and not rejected   # the full LU carried the solve on
     assert record.reason.startswith("CONVERGED") and "substructured lean LU met a zero" in record.reason
+
+
+def test_auto_substructures_a_large_crowd_only():
+    small = Simulation(uniform_case("auto"), echo=False)            # 4 threads: an interface of 27 DOFs
+    assert small.solver.lean_lu is None and small.solver.P_lean is not None
+    assert "an interface of 27 DOFs, below 150" in small.describe()
+    raw = {"threads": {"count": 32, "nodes": 10, "length": 0.5}, "charge": {"total": 8e-8, "distribution": "uniform"},
+           "air": {}, "field": {"model": "morley"}, "output": {"vtk": False, "progress": 0.0},
+           "plugins": {"coulomb": {"jacobian": "matrix_free"}}}
+    large = Simulation(case_from_dict(raw), echo=False)                # 32 threads: 3 + 32 x 2 x 3 = 195
+    assert large.solver.lean_lu is not None and large.solver.lean_lu.n_interface == 195
