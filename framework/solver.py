@@ -268,17 +268,16 @@ class NewtonSolver:
             # single-precision action (1e-7 of J d) cannot stall as it did the preconditioned one.
             defaults.update({"ksp_type": "gmres", "ksp_rtol": "1e-4", "ksp_max_it": "100",
                              "ksp_gmres_restart": "100", "ksp_pc_side": "right"})
-        if substructured:
-            if self.fallback:  # the fallback's rule weighs the full LU's counted work against PETSc's lean one
-                keep = self.lean_index
-                self.cheapest_ordering(assembler.coo_rows[keep], assembler.coo_cols[keep])
-                self.factor_work["lean"] = min(self.factor_flops.values())
-        elif not ring and "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
-                PREFIX + "pc_factor_mat_ordering_type"):
+        ordering_free = "pc_factor_mat_ordering_type" not in self.given and not PETSc.Options().hasName(
+            PREFIX + "pc_factor_mat_ordering_type")
+        # A substructured lean LU needs no ordering, but the fallback's rule weighs the full LU's counted
+        # work against PETSc's lean one.
+        if (substructured and self.fallback) or (not substructured and not ring and ordering_free):
             keep = self.lean_index if lean else slice(None)
-            defaults["pc_factor_mat_ordering_type"] = self.cheapest_ordering(
-                assembler.coo_rows[keep], assembler.coo_cols[keep])
+            ordering = self.cheapest_ordering(assembler.coo_rows[keep], assembler.coo_cols[keep])
             self.factor_work["lean" if lean else "full"] = min(self.factor_flops.values())
+            if not substructured:
+                defaults["pc_factor_mat_ordering_type"] = ordering
         if ring:
             # A solve the ring cannot carry ends early and goes on with the lean LU.
             defaults["ksp_max_it"] = str(max(1, int(np.ceil(RING_GMRES_CAP * self.ring_max_linear))))
