@@ -144,8 +144,24 @@ def pair_forces(x, a, b, qq, jacobian):
     return F, J, d_min, p_min
 
 
-# Partners per tile of the all-pairs passes: a tile's positions, charges and partner sums stay in L1.
-TILE = 64
+# Partners per tile of the all-pairs passes: at most 256, so a tile's positions, charges and partner
+# sums (double precision too) stay in L1.
+TILE_MIN, TILE_MAX = 64, 256
+
+
+@register_jitable
+def tile_size(n):
+    """Nodes per tile of the all-pairs passes over n nodes: n/32 in multiples of 16, within 64 and 256.
+
+    A pass spends a row's reductions on each tile it visits, so long tiles pay
+    once many rows share them; but a tile with itself is a row pass that visits
+    its pairs twice, tile/n more pairs in all, so tiles grow with n (3 % at most
+    from 2,048 nodes). At 10,000 nodes (`benchmarks/kernels.py`, 512-bit
+    vectors) 256 against 64 took the single-precision action 42-46 against
+    58-60 ms, the forces 57-59 against 68-73 ms; with 256-bit vectors 57
+    against 68 and 82 against 84 ms.
+    """
+    return min(TILE_MAX, max(TILE_MIN, (n // 32) // 16 * 16))
 
 
 @njit(inline="always")
@@ -174,7 +190,7 @@ def pair_share(rx, ry, rz, ux, uy, uz, qq, inv, three):
 def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     """The Jacobian action (dF/dx) d (n, 3) of every pair i != k, near ones included.
 
-    In tiles of TILE nodes: each pair of distinct tiles (I < J) is visited
+    In tiles of :func:`tile_size` nodes: each pair of distinct tiles (I < J) is visited
     once, its share reduced into row i's sum and stored into J's partner
     sums, which lie contiguous in a tile-long array, so the inner loop still
     vectorises; a tile with itself is a row pass (each pair twice, the
@@ -197,10 +213,11 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     already.
     """
     n = hx.shape[0]
+    tile = tile_size(n)
     zero, three = one - one, one + one + one
     sx, sy, sz = np.zeros(n), np.zeros(n), np.zeros(n)
-    for start in range(0, n, TILE):
-        stop = min(start + TILE, n)
+    for start in range(0, n, tile):
+        stop = min(start + tile, n)
         # The tile with itself, as slices: indices from 0 let the compiler vectorise the row's loop.
         kx, ky, kz = hx[start:stop], hy[start:stop], hz[start:stop]
         kxl, kyl, kzl = lx[start:stop], ly[start:stop], lz[start:stop]
@@ -222,8 +239,8 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
             sx[i] += ax
             sy[i] += ay
             sz[i] += az
-        for first in range(stop, n, TILE):
-            last = min(first + TILE, n)
+        for first in range(stop, n, tile):
+            last = min(first + tile, n)
             # The partner tile as contiguous slices: loads and the partner sums' stores vectorise.
             kx, ky, kz = hx[first:last], hy[first:last], hz[first:last]
             kxl, kyl, kzl = lx[first:last], ly[first:last], lz[first:last]
@@ -266,7 +283,7 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
 def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     """Forces (n, 3) of every pair i != k, near ones included, and how many pairs are closer than sqrt(limit2).
 
-    In tiles of TILE nodes, as :func:`all_pairs_action`: each pair of
+    In tiles of :func:`tile_size` nodes, as :func:`all_pairs_action`: each pair of
     distinct tiles once, a tile with itself as a row pass; at 10,000 nodes
     89 against 156 ms for one row pass over all n, which visits each pair
     twice (`benchmarks/kernels.py`, 256-bit vectors), and 258 ms for a
@@ -286,10 +303,11 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     distinct nodes at one point count as close for any limit2 > 0.
     """
     n = px.shape[0]
+    tile = tile_size(n)
     sx, sy, sz = np.zeros(n), np.zeros(n), np.zeros(n)
     close = 0
-    for start in range(0, n, TILE):
-        stop = min(start + TILE, n)
+    for start in range(0, n, tile):
+        stop = min(start + tile, n)
         kx, ky, kz, kq = px[start:stop], py[start:stop], pz[start:stop], charge[start:stop]
         for i in range(start, stop):
             xi, yi, zi, qi, own = px[i], py[i], pz[i], charge[i], i - start
@@ -306,8 +324,8 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
             sx[i] += qi * ax
             sy[i] += qi * ay
             sz[i] += qi * az
-        for first in range(stop, n, TILE):
-            last = min(first + TILE, n)
+        for first in range(stop, n, tile):
+            last = min(first + tile, n)
             kx, ky, kz, kq = px[first:last], py[first:last], pz[first:last], charge[first:last]
             fx, fy, fz = np.zeros(last - first), np.zeros(last - first), np.zeros(last - first)
             for i in range(start, stop):

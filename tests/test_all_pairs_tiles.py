@@ -1,17 +1,30 @@
 """The tiled all-pairs Coulomb kernels against dense numpy sums, across tile boundaries.
 
-The kernels visit each pair of distinct tiles once (TILE nodes each) and a
-tile with itself as a row pass, so sizes below, at and just past one and two
-tiles cover the diagonal tiles, the partner tiles and a short last tile.
+The kernels visit each pair of distinct tiles once (``tile_size(n)`` nodes
+each, 64 below 2,048 nodes) and a tile with itself as a row pass, so sizes
+below, at and just past one and two tiles cover the diagonal tiles, the
+partner tiles and a short last tile; 2,600 nodes take tiles of 80 and a
+last one of 40.
 """
 
 import numpy as np
 import pytest
 
-from gossamer_plugins.coulomb_kernels import TILE, all_pairs_action, all_pairs_forces
+from gossamer_plugins.coulomb_kernels import TILE_MAX, TILE_MIN, all_pairs_action, all_pairs_forces, tile_size
 
 K_E = 8.9875517923e9
-SIZES = [0, 1, 2, TILE - 1, TILE, TILE + 1, 2 * TILE - 1, 2 * TILE, 2 * TILE + 3, 5 * TILE - 7]
+TILE = TILE_MIN
+SIZES = [0, 1, 2, TILE - 1, TILE, TILE + 1, 2 * TILE - 1, 2 * TILE, 2 * TILE + 3, 5 * TILE - 7, 2600]
+
+
+def test_tiles_grow_with_the_nodes_in_whole_vectors_and_stay_a_small_share_of_the_pairs():
+    sizes = np.arange(0, 40_000, 7)
+    tiles = np.array([tile_size(int(n)) for n in sizes])
+    assert tiles.min() == TILE_MIN and tiles.max() == TILE_MAX
+    assert np.all(np.diff(tiles) >= 0) and np.all(tiles % 16 == 0)
+    assert tile_size(2600) == 80
+    # A tile with itself visits its pairs twice: tile/n more pairs, about 3 % at most from 2,048 nodes.
+    assert np.all(tiles[sizes >= 2048] / sizes[sizes >= 2048] <= 1 / 32)
 
 
 def cloud(n: int, seed: int):
