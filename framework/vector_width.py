@@ -7,9 +7,11 @@ the preference lifted, at 10,000 nodes (`benchmarks/kernels.py`, the tiled
 kernels): the single-precision Jacobian action 62 against 74 ms, the
 double-precision one 112 against 129 ms, and the forces, whose inverse
 distance is then refined from single precision's estimate
-(``all_pairs_forces(..., refine)``), 69 against 89 ms (before the tiles,
-with each pair visited twice: 58-91 against 145-151, 184-226 against
-304-313 and 108-121 against 173-186 ms).
+(``all_pairs_forces(..., refine)``), 69 against 89 ms, in tiles of 64
+(before the tiles, with each pair visited twice: 58-91 against 145-151,
+184-226 against 304-313 and 108-121 against 173-186 ms). With tiles of
+256 (``coulomb_kernels.tile_size``) the three took 46 against 58, 98
+against 117 and 58 against 82 ms.
 The same loops, summed in another order, agree to rounding.
 
 The price: code that runs 512-bit instructions now and then among Python
