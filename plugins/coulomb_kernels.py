@@ -155,7 +155,7 @@ def tile_size(n):
 
     A pass spends a row's reductions on each tile it visits, so long tiles pay
     once many rows share them; but a tile with itself is a row pass that visits
-    its pairs twice, tile/n more pairs in all, so tiles grow with n (3 % at most
+    its pairs twice, tile/n more pairs in all, so tiles grow with n (a 32nd at most
     from 2,048 nodes). At 10,000 nodes (`benchmarks/kernels.py`, 512-bit
     vectors) 256 against 64 took the single-precision action 42-46 against
     58-60 ms, the forces 57-59 against 68-73 ms; with 256-bit vectors 57

@@ -23,7 +23,7 @@ def test_tiles_grow_with_the_nodes_in_whole_vectors_and_stay_a_small_share_of_th
     assert tiles.min() == TILE_MIN and tiles.max() == TILE_MAX
     assert np.all(np.diff(tiles) >= 0) and np.all(tiles % 16 == 0)
     assert tile_size(2600) == 80
-    # A tile with itself visits its pairs twice: tile/n more pairs, about 3 % at most from 2,048 nodes.
+    # A tile with itself visits its pairs twice: tile/n more pairs, a 32nd at most from 2,048 nodes.
     assert np.all(tiles[sizes >= 2048] / sizes[sizes >= 2048] <= 1 / 32)
 
 
