@@ -121,7 +121,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "stol": Key("float", 1.0e-12, "-", "update tolerance relative to the thread length", positive),
         "max_iterations": Key("int", 25, "-", "Newton iterations before a step is rejected", at_least(1)),
         "divergence_factor": Key("float", 0.0, "-", "reject a step as soon as a Newton iteration after the second "
-                                 "multiplies the residual's max-norm by more than this (0: never)", non_negative),
+                                 "multiplies the residual's max-norm by more than this while it is above a "
+                                 "hundredth of the step's first (0: never)", non_negative),
         "preconditioner": Key("str", "lean", "-", "Newton-Krylov only: lean leaves the near pairs between "
                               "threads out of the LU (the operator keeps them); full keeps them; ring starts on "
                               "the block-circulant ring preconditioner (exact while the threads keep their start "

@@ -66,6 +66,11 @@ ORDERINGS = ("nd", "rcm")  # LU orderings tried on each pattern (see NewtonSolve
 # 8.8 ms per factorisation with its values, S100u (603) 24-40 against 69-85 ms.
 SUBSTRUCTURED_FROM = 150
 RING_GMRES_CAP = 3.0  # ring: GMRES iterations per Newton system at most, in units of ring_max_linear
+# divergence_factor: growth counts only while the residual is above this share of the step's first. Below,
+# a tenfold growth is the tail of inexact linear solves near the tolerance, not a departure from Newton's
+# basin: S100u at t = 0.27 s, dt = 0.034 s: 1.4, 0.31, 1.7e-5, 2.5e-4 (and at dt = 0.0278 s 1.6, 0.23,
+# 1.2e-5, 7e-5, 2.3e-9, converged); whipping failures grow from tens to hundreds (448, 6.8, 3.1, 166).
+DIVERGENCE_FLOOR = 1e-2
 
 
 def flatten_options(table: dict, parent: str = "") -> dict[str, str]:
@@ -133,7 +138,7 @@ class NewtonSolver:
         self.stol = solver_config["stol"] * assembler.scene.reference_length
         self.max_iterations = solver_config["max_iterations"]
         self.divergence_factor = solver_config["divergence_factor"]
-        self.previous_residual = np.inf
+        self.previous_residual = self.first_residual = np.inf
         self.step = None
         self.q_old = None
         self.last_residual = np.inf
@@ -378,10 +383,13 @@ class NewtonSolver:
                 return Reason.CONVERGED_SNORM_RELATIVE
         if it >= self.max_iterations:
             return Reason.DIVERGED_MAX_IT
-        growth = residual / self.previous_residual if it > 0 else 1.0
+        if it == 0:
+            self.first_residual = residual
+        diverged = left_newton_basin(it, residual, self.previous_residual, self.first_residual,
+                                     self.divergence_factor)
         self.previous_residual = residual
-        if it >= 2 and self.divergence_factor and growth > self.divergence_factor:
-            return Reason.DIVERGED_DTOL  # left Newton's basin: a smaller dt is cheaper than more iterations
+        if diverged:
+            return Reason.DIVERGED_DTOL  # a smaller dt is cheaper than more iterations
         return Reason.ITERATING
 
     def solve(self, guess: np.ndarray, step) -> tuple[np.ndarray, SolveResult]:
@@ -497,6 +505,18 @@ class JacobianOperator:
         s = self.solver
         sparse_product(x, y)
         y.setArray(y.getArray(readonly=True) + action(self.q, s.step, x.getArray(readonly=True), rtol=s.action_rtol))
+
+
+def left_newton_basin(it: int, residual: float, previous: float, first: float, factor: float) -> bool:
+    """Whether Newton iteration ``it`` (residual max-norms: this, the last, the step's first) has left the basin.
+
+    With ``factor`` > 0 (``solver.divergence_factor``): from the second
+    iteration on, the residual grew more than ``factor`` times in one
+    iteration while still above DIVERGENCE_FLOOR of the first.
+    """
+    if not factor or it < 2:
+        return False
+    return residual > factor * previous and residual > DIVERGENCE_FLOOR * first
 
 
 def factor_flops(pattern: sp.csr_matrix, order: np.ndarray) -> float:

@@ -10,6 +10,7 @@ import loads
 from gossamer import build_scene, case_from_dict
 from gossamer.plugins import plugin_manager
 from gossamer.simulation import Simulation
+from gossamer.solver import left_newton_basin
 from gossamer.stepping import NewtonController, PaperController, predicted_state
 
 MANAGER = plugin_manager(extra_plugins=[loads])
@@ -187,3 +188,28 @@ def test_divergence_factor_leaves_converging_steps_alone(tmp_path):
     assert with_test["status"] == without["status"] == "finished"
     assert with_test["rejected_steps"] == without["rejected_steps"]
     assert with_test["newton_iterations"] == without["newton_iterations"]
+
+
+def first_divergence(residuals, factor=10.0):
+    """The Newton iteration at which left_newton_basin stops a solve with these residual max-norms (None: never)."""
+    previous = first = np.inf
+    for it, residual in enumerate(residuals):
+        if it == 0:
+            first = residual
+        if left_newton_basin(it, residual, previous, first, factor):
+            return it
+        previous = residual
+    return None
+
+
+def test_divergence_counts_growth_only_while_the_residual_is_above_a_hundredth_of_the_first():
+    # S100u at t = 0.27 s, dt = 0.034 s: a tenfold bounce near the tolerance (ftol 1e-5) of a solve that
+    # converges on the next iteration at a nearby dt (1.6, 0.23, 1.2e-5, 7e-5, 2.3e-9).
+    assert first_divergence([1.4, 0.31, 1.7e-5, 2.5e-4]) is None
+    # A whipping failure at t = 8.3e-4 s: the residual climbs back to a third of the first.
+    assert first_divergence([448.0, 6.8, 3.1, 166.0, 13.9]) == 3
+    # The understated spring's overshoot (about 19 times per iteration) from the second iteration on.
+    assert first_divergence([1.0, 19.0, 361.0]) == 2
+    assert first_divergence([1.0, 19.0, 361.0], factor=0.0) is None
+    assert first_divergence([1.0, 1e-3, 1.1e-2]) == 2             # just above the floor
+    assert first_divergence([1.0, 1e-4, 9e-3]) is None            # just below it
