@@ -9,7 +9,9 @@
 
 ``march`` advances a benchmark scene to a time and saves (t, q, v); ``resume``
 marches on from a saved state for a wall budget (s), with its own settings,
-starting at the rule's dt_initial (``--set time.dt_initial=...``). ``layers``
+starting at the rule's dt_initial (``--set time.dt_initial=...``); each
+step's line (``march``, ``resume --verbose``) names the tries it rejected,
+with their reason and last residual. ``layers``
 prints, for each position along the threads, the closest node of another
 thread and the repulsion's stiffness sum_k k_e q_i q_k / r_ik^3 (N/m) over the
 other threads' nodes: where it exceeds mass/dt^2 + drag/dt, the lean
@@ -68,9 +70,11 @@ def advance(sim, t_stop: float, budget: float = np.inf, echo=print) -> dict:
         done["newton"] += record.iterations + sum(r.iterations for r in rejected)
         done["gmres"] += record.linear_iterations + sum(r.linear_iterations for r in rejected)
         speed = np.linalg.norm(integ.v[: 3 * sim.scene.n_nodes].reshape(-1, 3), axis=1).max()
+        tries = "".join(f" [rejected dt={r.dt:.3g} s: {r.reason} after {r.iterations} Newton iterations, "
+                        f"residual {r.residual:.2g}]" for r in rejected)
         echo(f"t={integ.t:.4g} s dt={record.dt:.3g} s newton={record.iterations} "
              f"gmres={record.linear_iterations} rejected={len(rejected)} fastest node {speed:.3g} m/s "
-             f"wall={time.perf_counter() - t0:.1f} s")
+             f"wall={time.perf_counter() - t0:.1f} s" + tries)
     done.update(t=integ.t, wall_s=time.perf_counter() - t0)
     return done
 

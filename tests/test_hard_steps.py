@@ -200,3 +200,17 @@ def test_marching_by_eliminated_steps_takes_the_first_step_eliminate_step_takes(
     assert done["steps"] == 1 and done["rejected"] == 0 and done["local"] > 0
     assert done["t"] == pytest.approx(float(state["t"]) + 1.5e-5, rel=1e-12)
     np.testing.assert_array_equal(done["q"], first)
+
+
+def test_a_step_line_names_the_tries_it_rejected(marched):
+    from benchmarks.hard_steps import resume
+
+    _, state = marched
+    # One Newton iteration at most and a long first try: the first tries fail and dt is cut.
+    sim = build("n2u", ["plugins.coulomb.spider_layers=0", "solver.max_iterations=1", "time.dt_initial=0.1"])
+    lines = []
+    done = resume(sim, state, 0.5, echo=lines.append)
+    assert done["rejected"] >= 1
+    first = lines[0]
+    assert "[rejected dt=" in first and "DIVERGED_MAX_IT after 1 Newton iterations, residual" in first
+    assert first.count("[rejected") == int(first.split("rejected=")[1].split()[0])

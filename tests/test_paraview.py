@@ -10,6 +10,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -28,18 +29,26 @@ pytestmark = pytest.mark.skipif(
 
 TINY = tiny_case(nodes=8, every=0.005)
 SIZE = (400, 600)
-# Xvfb now and then refuses pvbatch's first OpenGL window (SIGABRT in vtkXOpenGLRenderWindow::
-# CreateAWindow, before the script runs: 1 of 11 runs on 2026-12-17): such a run is started again.
+# pvbatch now and then cannot reach the Xvfb that xvfb-run started ("bad X server connection.
+# DISPLAY=:100", SIGABRT in vtkXOpenGLRenderWindow::CreateAWindow before the script runs): 2 of 8 runs
+# back to back on 2026-12-18, and three tries in a row twice within a test suite, each on the display
+# number the last server had just left. Each try takes a display number of its own (xvfb-run -a
+# searches upward from -n; 16 of 16 such runs back to back passed), and a refused run is started
+# again after a pause that grows.
 WINDOW_REFUSED = "CreateAWindow"
-TRIES = 3
+TRIES = 5
+FIRST_DISPLAY = 200
 
 
 def pvbatch(arguments: list[str]) -> subprocess.CompletedProcess:
     """pvbatch under xvfb-run with ParaView's own Python; a run whose window Xvfb refused is repeated."""
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "PYTHONHOME", "VIRTUAL_ENV")}
-    for _ in range(TRIES):
-        result = subprocess.run([XVFB_RUN, "-a", PVBATCH, *arguments], capture_output=True, text=True,
-                                timeout=300, env=env)
+    for attempt in range(TRIES):
+        if attempt:
+            time.sleep(attempt)
+        display = FIRST_DISPLAY + TRIES * (os.getpid() % 1000) + attempt
+        result = subprocess.run([XVFB_RUN, "-a", "-n", str(display), PVBATCH, *arguments], capture_output=True,
+                                text=True, timeout=300, env=env)
         if result.returncode == 0 or WINDOW_REFUSED not in result.stderr:
             break
     return result
@@ -59,7 +68,7 @@ def test_paraview_reads_the_series_and_draws_tubes(tmp_path):
     if "No module named 'paraview'" in result.stderr:
         pytest.fail("pvbatch cannot import paraview.simple: install Debian's python3-paraview "
                     "(the paraview package only recommends it)")
-    assert result.returncode == 0, result.stderr[-3000:]
+    assert result.returncode == 0, result.stderr[:1500] + " ... " + result.stderr[-1500:]
 
     info = json.loads(info_file.read_text())
     frames = read_collection(run / "threads.pvd")
