@@ -18,9 +18,12 @@ from .errors import GossamerError
 
 def cmd_run(args) -> int:
     from .case import load_case
-    from .simulation import Simulation, default_out_dir
+    from .vector_width import settle_for_case
 
     case = load_case(args.case, args.set or [])
+    settle_for_case(case)  # before the simulation's compiled kernels are imported
+    from .simulation import Simulation, default_out_dir
+
     out = Path(args.out) if args.out else default_out_dir(args.case)
     simulation = Simulation(case, out, echo=not args.quiet)
     summary = simulation.run(resume=args.resume)
@@ -184,7 +187,7 @@ def main(argv=None) -> int:
         print(f"gossamer: unknown arguments {' '.join(unknown)} (PETSc options take the prefix "
               f"-gossamer_, e.g. -gossamer_snes_monitor)", file=sys.stderr)
         return 2
-    from .solver import init_petsc
+    from .petsc_init import init_petsc
 
     try:
         init_petsc(petsc_args)

@@ -640,8 +640,10 @@ def _ints(text: str) -> list:
 
 def cmd_convergence(args) -> int:
     from .case import load_case
+    from .vector_width import settle_for_case
 
     case = load_case(args.case, args.set or [])   # a refused case writes nothing
+    settle_for_case(case)  # the base case's width, before the kernels are imported
     studies = STUDIES if args.study in (None, "all") else tuple(s.strip() for s in args.study.split(","))
     settings = Settings()
     if args.dt:

@@ -26,6 +26,7 @@ from .plugins import build_registry, plugin_manager
 from .scene import build_scene
 from .solver import NewtonSolver
 from .stepping import Integrator, StepFailure
+from .vector_width import describe_width
 
 
 @dataclass
@@ -125,6 +126,7 @@ class Simulation:
         elif self.solver.P_lean is not None:
             lines.append("lean preconditioner: PETSc's sparse LU" +
                          (f" (not substructured: {self.solver.lean_lu_note})" if self.solver.lean_lu_note else ""))
+        lines.append(f"compiled kernels' vectors: {describe_width()}")
         return "\n".join(lines)
 
     def current_context(self, dt: float) -> StepContext:

@@ -31,7 +31,6 @@ cases run one after another do not leak options into each other.
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,21 +38,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from .errors import CaseError
+from .petsc_init import init_petsc
 from .ring import RingPreconditioner
 from .substructure import SubstructuredLU, thread_band_keys
-
-
-def init_petsc(argv=None):
-    """Initialise petsc4py once with the given PETSc options (the CLI passes its -gossamer_ ones)."""
-    import petsc4py
-
-    if not getattr(init_petsc, "done", False):
-        args = [sys.argv[0], *(argv or [])]
-        petsc4py.init(args)
-        init_petsc.done = True
-    from petsc4py import PETSc
-
-    return PETSc
 
 
 PREFIX = "gossamer_"

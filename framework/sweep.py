@@ -951,7 +951,7 @@ def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedic
 
     Returns the campaign statistics on rank 0 and ``{"worker": True}`` on the others.
     """
-    from .solver import init_petsc
+    from .petsc_init import init_petsc
 
     init_petsc()
     from mpi4py import MPI

@@ -1,4 +1,4 @@
-"""Let numba's compiler use 512-bit vectors on processors that have them, when asked to.
+"""Let numba's compiler use 512-bit vectors on processors that have them, for the cases that gain.
 
 LLVM tunes processors with AVX-512 (Skylake-SP, Ice Lake, Sapphire Rapids)
 to prefer 256-bit vectors, so the all-pairs Coulomb kernels, whose inner
@@ -17,11 +17,15 @@ The same loops, summed in another order, agree to rounding.
 The price: code that runs 512-bit instructions now and then among Python
 work got slower on this machine (S1 0.25 against 0.15-0.19 s, S8u 2.5
 against 2.2-2.3 s, best of three, same iteration counts), as processors
-lower their clock for such instructions. So it is opt-in:
-``GOSSAMER_VECTOR_WIDTH=512`` in the environment, for runs dominated by
-the all-pairs kernels (S32u, S100u).
+lower their clock for such instructions. So the width follows the case
+where it can: ``GOSSAMER_VECTOR_WIDTH`` unset or ``auto`` lets ``gossamer
+run`` and the benchmark runner, which read their case before any kernel
+compiles, take 512-bit vectors for a case with at least ``WIDE_FROM``
+charged nodes (:func:`settle_vector_width`); ``512`` takes them in every
+process from import on (campaigns and the Python API, which load the
+plugins before they see a case), ``256`` never.
 
-With it, importing gossamer sets ``NUMBA_CPU_FEATURES`` to the host's features less
+Either way numba's ``NUMBA_CPU_FEATURES`` becomes the host's features less
 ``prefer-256-bit`` before any kernel is compiled, unless the user has set
 ``NUMBA_CPU_NAME`` or ``NUMBA_CPU_FEATURES`` (theirs wins; set
 ``NUMBA_CPU_FEATURES`` to the output of
@@ -37,6 +41,12 @@ import os
 import sys
 
 MARKER = "GOSSAMER_NUMBA_CPU_FEATURES"
+WIDTHS = ("auto", "256", "512")
+# Charged nodes from which 'auto' takes 512-bit vectors. Per Newton iteration, 512- against 256-bit
+# (`python -m benchmarks SCENE --repeat 3`, the two widths side by side, fastest of three): S8u (801
+# charged nodes) 21.8 against 20.7 ms, n12u (1,201) 36.5 against 41.3 ms, n16u (1,601) 60.5 against
+# 75.0 ms, S32u (3,201, one run each) 135 against 177 ms.
+WIDE_FROM = 1_000
 
 
 def prefer_wide_vectors(environ=os.environ) -> bool:
@@ -48,6 +58,56 @@ def prefer_wide_vectors(environ=os.environ) -> bool:
         del environ["NUMBA_CPU_FEATURES"], environ[MARKER]   # ours, maybe from another host: compute anew
     if environ.get("GOSSAMER_VECTOR_WIDTH") != "512":
         return False
+    return lift_256_bit_preference(environ)
+
+
+def settle_vector_width(charged_nodes: int, environ=os.environ) -> bool:
+    """With GOSSAMER_VECTOR_WIDTH unset or 'auto', 512-bit vectors for a case of at least WIDE_FROM charged nodes.
+
+    To be called with the process's case before any compiled kernel is
+    imported (numba fixes the width when it builds its first function); later
+    it leaves the width as it is. Returns whether the process compiles for
+    512-bit vectors. Raises GossamerError for a value of the variable other
+    than auto, 256 and 512.
+    """
+    asked = environ.get("GOSSAMER_VECTOR_WIDTH", "auto")
+    if asked not in WIDTHS:
+        from .errors import GossamerError
+
+        raise GossamerError(f"environment variable GOSSAMER_VECTOR_WIDTH is {asked!r}. Fix: set it to one of "
+                            f"{', '.join(WIDTHS)}, or unset it (auto)")
+    if asked == "auto" and charged_nodes >= WIDE_FROM and not numba_target_built():
+        lift_256_bit_preference(environ)
+    return wide_vectors(environ)
+
+
+def settle_for_case(case, environ=os.environ) -> bool:
+    """:func:`settle_vector_width` for a case's charged nodes (its scene built without a field: numpy only)."""
+    from .scene import build_scene
+
+    return settle_vector_width(int(build_scene(case, None).charged_nodes.size), environ)
+
+
+def describe_width(environ=os.environ) -> str:
+    """The vector width this process compiles for and why, for a run's description."""
+    asked = environ.get("GOSSAMER_VECTOR_WIDTH", "auto")
+    if wide_vectors(environ):
+        return f"512-bit (GOSSAMER_VECTOR_WIDTH={asked})"
+    return f"numba's default, 256-bit on processors with AVX-512 (GOSSAMER_VECTOR_WIDTH={asked})"
+
+
+def numba_target_built() -> bool:
+    """Whether numba has built its CPU target in this process (it does so for the first compiled function)."""
+    numba = sys.modules.get("numba")
+    if numba is None:
+        return False
+    from numba.core.registry import cpu_target
+
+    return "_toplevel_target_context" in vars(cpu_target)
+
+
+def lift_256_bit_preference(environ) -> bool:
+    """Set numba's CPU features to the host's less prefer-256-bit where it has AVX-512; whether it did."""
     if "NUMBA_CPU_NAME" in environ or "NUMBA_CPU_FEATURES" in environ:
         return False
     try:
@@ -58,7 +118,7 @@ def prefer_wide_vectors(environ=os.environ) -> bool:
     if not features.get("avx512f", False):
         return False
     environ["NUMBA_CPU_FEATURES"] = environ[MARKER] = features.flatten() + ",-prefer-256-bit"
-    if "numba" in sys.modules:  # imported before us: read the environment again (nothing compiled yet)
+    if environ is os.environ and "numba" in sys.modules:  # imported before: read the environment again
         from numba.core import config
         config.reload_config()
     return True

@@ -1,10 +1,17 @@
-"""gossamer.vector_width: numba's CPU features for 512-bit vectors, unless the user chose them."""
+"""gossamer.vector_width: numba's CPU features for 512-bit vectors, where asked or where the case gains, unless
+the user chose them."""
 
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
-from gossamer.vector_width import prefer_wide_vectors
+from gossamer import GossamerError, vector_width
+from gossamer.vector_width import WIDE_FROM, prefer_wide_vectors, settle_vector_width
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 ASKED = {"GOSSAMER_VECTOR_WIDTH": "512"}
@@ -55,3 +62,83 @@ def test_importing_gossamer_set_the_features_numba_compiles_with():
         assert numba.config.CPU_FEATURES == os.environ["NUMBA_CPU_FEATURES"]
     else:
         assert numba.config.CPU_FEATURES == (os.environ.get("NUMBA_CPU_FEATURES") or None)
+
+
+def host_has_avx512() -> bool:
+    binding = pytest.importorskip("llvmlite.binding")
+    return bool(binding.get_host_cpu_features().get("avx512f", False))
+
+
+@pytest.fixture
+def nothing_compiled(monkeypatch):
+    """As in a process that has not built numba's CPU target yet (this one has)."""
+    monkeypatch.setattr(vector_width, "numba_target_built", lambda: False)
+
+
+def test_auto_takes_wide_vectors_from_wide_from_charged_nodes(nothing_compiled):
+    wide = host_has_avx512()
+    for asked in ({}, {"GOSSAMER_VECTOR_WIDTH": "auto"}):
+        small, large = dict(asked), dict(asked)
+        assert settle_vector_width(WIDE_FROM - 1, small) is False
+        assert small == asked
+        assert settle_vector_width(WIDE_FROM, large) is wide
+        assert ("-prefer-256-bit" in large.get("NUMBA_CPU_FEATURES", "")) is wide
+
+
+def test_an_explicit_width_is_not_overruled_by_the_case(nothing_compiled):
+    environ = {"GOSSAMER_VECTOR_WIDTH": "256"}
+    assert settle_vector_width(10 * WIDE_FROM, environ) is False
+    assert environ == {"GOSSAMER_VECTOR_WIDTH": "256"}
+    environ = dict(ASKED)
+    prefer_wide_vectors(environ)                     # what importing gossamer does with 512
+    before = dict(environ)
+    assert settle_vector_width(1, environ) is host_has_avx512()
+    assert environ == before
+
+
+def test_a_users_own_numba_cpu_settings_win_over_auto(nothing_compiled):
+    environ = {"NUMBA_CPU_FEATURES": "+avx2"}
+    assert settle_vector_width(10 * WIDE_FROM, environ) is False
+    assert environ == {"NUMBA_CPU_FEATURES": "+avx2"}
+
+
+def test_an_unknown_width_is_refused_by_name():
+    with pytest.raises(GossamerError, match="GOSSAMER_VECTOR_WIDTH is 'wide'.*auto, 256, 512"):
+        settle_vector_width(10, {"GOSSAMER_VECTOR_WIDTH": "wide"})
+
+
+def test_once_numba_has_compiled_the_width_stays():
+    import plugins.coulomb_kernels  # noqa: F401  (njit functions: numba's CPU target is built)
+
+    assert vector_width.numba_target_built()
+    environ = {}
+    assert settle_vector_width(10 * WIDE_FROM, environ) is False
+    assert environ == {}
+
+
+def test_numba_builds_its_target_with_the_first_compiled_function_not_before():
+    """The internal state settle_vector_width reads: absent after importing gossamer, present after an njit."""
+    script = ("import gossamer, gossamer.case, gossamer.scene\n"
+              "from gossamer.vector_width import numba_target_built\n"
+              "before = numba_target_built()\n"
+              "import plugins.coulomb_kernels\n"
+              "print(before, numba_target_built())\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                          env={k: v for k, v in os.environ.items() if k != "GOSSAMER_VECTOR_WIDTH"})
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["False", "True"]
+
+
+@pytest.mark.parametrize("threads, wide", [(2, False), (10, True)])
+def test_gossamer_run_settles_the_width_by_the_case(tmp_path, threads, wide):
+    """10 uniform threads of 100 nodes: 1,001 charged nodes, from WIDE_FROM; 2 threads: 201."""
+    assert 2 * 100 + 1 < WIDE_FROM <= 10 * 100 + 1
+    env = {k: v for k, v in os.environ.items() if k not in ("GOSSAMER_VECTOR_WIDTH", "NUMBA_CPU_FEATURES",
+                                                           "GOSSAMER_NUMBA_CPU_FEATURES", "NUMBA_CPU_NAME")}
+    case = ROOT / "cases" / "paper" / "multi_thread_uniform.toml"
+    done = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "--out", str(tmp_path / "run"),
+                           "--set", f"threads.count={threads}", "--set", "time.t_end=1e-6",
+                           "--set", "output.vtk=false"], capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 0, done.stderr
+    expected = "512-bit (GOSSAMER_VECTOR_WIDTH=auto)" if wide and host_has_avx512() else "numba's default"
+    assert f"compiled kernels' vectors: {expected}" in done.stderr
