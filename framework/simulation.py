@@ -26,7 +26,7 @@ from .plugins import build_registry, plugin_manager
 from .scene import build_scene
 from .solver import NewtonSolver
 from .stepping import Integrator, StepFailure
-from .vector_width import describe_width
+from .vector_width import describe_width, wide_vectors
 
 
 @dataclass
@@ -266,6 +266,7 @@ class Simulation:
             "case_id": case.case_id,
             "plugins": [t.name for t in self.terms],
             "left_out": self.left_out,
+            "wide_vectors": wide_vectors(),
             "t_end": integ.t,
             "t_end_requested": t_end,
             **p.stats,

@@ -63,6 +63,7 @@ from typing import Any
 from .case import OPEN_TABLES, SCHEMA, Case, case_id, parse_value, read_toml, suggest, validate
 from .errors import CaseError, GossamerError
 from .hookspecs import hookimpl
+from .vector_width import settle_vector_width
 from .io.files import to_jsonable, write_json
 from .io.results import ResultsTable, flatten_summary
 
@@ -945,6 +946,25 @@ def worker(comm, out: Path) -> None:
         comm.send(run_task(task, out, rank), dest=0, tag=TAG_DONE)
 
 
+def most_charged_nodes(tasks: list[Task]) -> int:
+    """The most charged nodes of any case among ``tasks`` (their scenes built without a field: numpy only).
+
+    A case whose scene cannot be built counts none here; it fails in its own run, and the campaign goes on.
+    """
+    from .scene import build_scene
+
+    most = 0
+    for task in tasks:
+        if task.data is None:
+            continue
+        try:
+            scene = build_scene(Case(copy.deepcopy(task.data), task.source, Path(task.base_dir)), None)
+        except Exception:  # its own run reports why, as a failed case
+            continue
+        most = max(most, int(scene.charged_nodes.size))
+    return most
+
+
 def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedicated_master=False,
               echo=True, comm=None, stop_after: float | None = None) -> dict:
     """Run (or resume) a campaign on every rank of ``comm`` (COMM_WORLD by default).
@@ -959,22 +979,25 @@ def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedic
     comm = comm or MPI.COMM_WORLD
     out = Path(out)
     if comm.Get_rank() != 0:
-        error = comm.bcast(None, root=0)
+        error, charged = comm.bcast(None, root=0)
         if error is not None:
             return {"worker": True, "refused": error}
+        settle_vector_width(charged)
         worker(comm, out)
         return {"worker": True}
-    error = None
+    error, charged = None, 0
     try:
         plan = load_sweep(sweep_file, list(overrides))
         tasks = select(plan, parse_where(list(where)))
         if not tasks:
             raise CaseError(str(sweep_file), "--where", "no case of the sweep matches the filters",
                             "check the values given to --where")
-    except CaseError as problem:
+        charged = most_charged_nodes(tasks)
+        settle_vector_width(charged)  # every rank the same width, before any case's kernels are imported
+    except GossamerError as problem:
         error = problem
     if comm.Get_size() > 1:
-        comm.bcast(None if error is None else str(error), root=0)
+        comm.bcast((None if error is None else str(error), charged), root=0)
     if error is not None:
         raise error
     campaign = Campaign(plan, tasks, out, comm if comm.Get_size() > 1 else None, retry_failed,

@@ -49,6 +49,7 @@ import numpy as np
 
 from .errors import CaseError, PluginError, RunFailure
 from .force_term import StepContext
+from .vector_width import wide_vectors
 
 # Built-in terms whose force does not depend on where the network is (the lift only
 # because the terminal solve gives it a uniform field). A plugin term opts in by
@@ -446,6 +447,7 @@ def run_terminal(sim) -> dict:
         "case_id": case.case_id,
         "plugins": [t.name for t in sim.terms],
         "left_out": sim.left_out,
+        "wide_vectors": wide_vectors(),
         "t_end": integ.t,
         "t_end_requested": None,
         **stats,

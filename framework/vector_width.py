@@ -18,12 +18,14 @@ The price: code that runs 512-bit instructions now and then among Python
 work got slower on this machine (S1 0.25 against 0.15-0.19 s, S8u 2.5
 against 2.2-2.3 s, best of three, same iteration counts), as processors
 lower their clock for such instructions. So the width follows the case
-where it can: ``GOSSAMER_VECTOR_WIDTH`` unset or ``auto`` lets ``gossamer
-run`` and the benchmark runner, which read their case before any kernel
-compiles, take 512-bit vectors for a case with at least ``WIDE_FROM``
-charged nodes (:func:`settle_vector_width`); ``512`` takes them in every
-process from import on (campaigns and the Python API, which load the
-plugins before they see a case), ``256`` never.
+where it can: with ``GOSSAMER_VECTOR_WIDTH`` unset or ``auto``, ``gossamer
+run``, ``gossamer convergence``, ``gossamer sweep`` (by its most charged
+case) and the benchmark runner, which read their cases before any kernel
+compiles, take 512-bit vectors from ``WIDE_FROM`` charged nodes
+(:func:`settle_vector_width`; the plugins import their kernels where they
+use them, so loading them compiles nothing); ``512`` takes them in every
+process from import on (scripts that import ``gossamer.simulation``, and
+with it the solver's kernels, before they build a case), ``256`` never.
 
 Either way numba's ``NUMBA_CPU_FEATURES`` becomes the host's features less
 ``prefer-256-bit`` before any kernel is compiled, unless the user has set

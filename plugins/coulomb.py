@@ -14,8 +14,8 @@ from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
 from gossamer.case import at_least, non_negative, positive
 from gossamer.vector_width import wide_vectors
 
-from .coulomb_kernels import (all_pairs_action, all_pairs_forces, far_forces, in_spider_crowd, pair_action,
-                              pair_forces, ring_far_rows)
+# Compiled kernels are imported where they are used: loading the plugins then builds nothing in numba,
+# so a command can still choose the vector width by its case (gossamer.vector_width).
 
 # 'auto' keeps every pair in the Jacobian up to this many charged nodes, and this many on one thread:
 # the pairs along a thread fill its band in the LU. Measured (one thread, uniform charge, 1 s):
@@ -64,6 +64,8 @@ def near_pairs(thread, along, near_same, near_across, adjacent, spider_layers):
 
     The rule is the compiled kernels' ``is_near``. Returns (n_near, 2).
     """
+    from .coulomb_kernels import in_spider_crowd
+
     n_rows = int(thread.max()) + 2                      # row 0: the spider (thread -1)
     n_cols = int(along.max()) + 2                       # column 0: along -1
     reach = max(near_same, near_across)
@@ -187,6 +189,8 @@ class Coulomb(ForceTerm):
 
     def closest_pair(self, x):
         """(distance, i, k) of the closest charged pair, nodes global; x holds the charged nodes."""
+        from .coulomb_kernels import far_forces
+
         best = (np.inf, -1, -1)
         if self.n_near:
             dist = np.linalg.norm(x[self.local_pair[:, 0]] - x[self.local_pair[:, 1]], axis=1)
@@ -223,6 +227,8 @@ class Coulomb(ForceTerm):
         """
         if index != 0 or not self.has_action:
             return None
+        from .coulomb_kernels import in_spider_crowd
+
         a, b = self.thread[self.pair_a], self.thread[self.pair_b]
         crowd = in_spider_crowd(a, self.along[self.pair_a], b, self.along[self.pair_b], self.spider_layers)
         return (a >= 0) & (b >= 0) & (a != b) & ~crowd
@@ -234,6 +240,8 @@ class Coulomb(ForceTerm):
             f"t = {step.t_new:.6g} s. Fix: lower [plugins.coulomb] min_distance, or reduce dt/charges")
 
     def evaluate(self, q, step, jacobian=True):
+        from .coulomb_kernels import all_pairs_forces, far_forces, pair_forces
+
         x_all = self.scene.positions(q)
         x = np.ascontiguousarray(x_all[self.nodes])
         F, J, d, p = pair_forces(x, self.pair_a, self.pair_b, self.qq, jacobian)
@@ -265,6 +273,8 @@ class Coulomb(ForceTerm):
         least SINGLE_RTOL the all-pairs pass runs in single precision
         (:func:`single_precision_action`).
         """
+        from .coulomb_kernels import all_pairs_action, pair_action
+
         x = self.scene.positions(q)[self.nodes]
         d = dq[self.node_stencils]
         if rtol >= SINGLE_RTOL:
@@ -280,6 +290,8 @@ class Coulomb(ForceTerm):
         """The far pairs' dF/dx on the marked threads' rows in thread frames (:func:`ring_far_rows`)."""
         if not self.has_action:
             return None
+        from .coulomb_kernels import ring_far_rows
+
         n_per = self.scene.nodes_per_thread
         out = np.zeros((frames.shape[0], 3 * n_per, 3 * n_per))
         x = np.ascontiguousarray(self.scene.positions(q)[self.nodes])
@@ -295,6 +307,8 @@ def single_precision_action(x, charge, k_e, d):
     double-precision pass: 2e-7 to 4e-7 of the action, 1e-6 to 3e-6 of the
     far pairs' share at S8u's states (tests/test_single_precision.py).
     """
+    from .coulomb_kernels import all_pairs_action
+
     d_max = np.abs(d).max()
     if not d_max > 0.0:
         return np.zeros_like(d) if d_max == 0.0 else np.full_like(d, np.nan)

@@ -20,8 +20,10 @@ import numpy as np
 
 from gossamer import ForceTerm, Key, hookimpl
 
-from . import der_compiled as dc
 from . import der_kernels as der
+
+# Compiled kernels are imported where they are used: loading the plugins then builds nothing in numba,
+# so a command can still choose the vector width by its case (gossamer.vector_width).
 
 
 class ElasticRod(ForceTerm):
@@ -74,6 +76,8 @@ class ElasticRod(ForceTerm):
 
     def frames(self, q):
         """Reference frames transported in time to q, material frames and reference twist (compiled)."""
+        from . import der_compiled as dc
+
         return dc.rod_frames(np.ascontiguousarray(self.scene.positions(q)), np.ascontiguousarray(self.scene.thetas(q)),
                              self.edge_nodes, self.a1, self.tangent, self.e_idx, self.f_idx, self.ref_twist)
 
@@ -93,6 +97,8 @@ class ElasticRod(ForceTerm):
         return [self.stretch_dofs, self.bend_dofs]
 
     def evaluate(self, q, step, jacobian=True):
+        from . import der_compiled as dc
+
         x = np.ascontiguousarray(self.scene.positions(q))
         theta = np.ascontiguousarray(self.scene.thetas(q))
         t, a1, m1, m2, ref_twist = dc.rod_frames(x, theta, self.edge_nodes, self.a1, self.tangent,
@@ -141,6 +147,8 @@ class ElasticRod(ForceTerm):
 
 def initial_frames(scene, tangent):
     """Reference directors a1 with zero reference twist: space-parallel transport along each thread."""
+    from . import der_compiled as dc
+
     first = np.arange(scene.n_threads) * scene.nodes_per_thread
     return dc.initial_directors(np.ascontiguousarray(tangent, dtype=float), first, scene.nodes_per_thread)
 

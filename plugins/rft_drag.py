@@ -22,7 +22,8 @@ import numpy as np
 
 from gossamer import ForceTerm, Key, hookimpl
 
-from . import der_compiled as dc
+# Compiled kernels are imported where they are used: loading the plugins then builds nothing in numba,
+# so a command can still choose the vector width by its case (gossamer.vector_width).
 
 
 class RFTDrag(ForceTerm):
@@ -96,6 +97,8 @@ class RFTDrag(ForceTerm):
         return t, np.einsum("nab,njbc,js->nasc", P, A, G)
 
     def evaluate(self, q, step, jacobian=True):
+        from . import der_compiled as dc
+
         x = np.ascontiguousarray(self.scene.positions(q))
         x_old = np.ascontiguousarray(self.scene.positions(step.q_old))
         lagged = self.config["lagged_tangent"]

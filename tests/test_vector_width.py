@@ -1,6 +1,7 @@
 """gossamer.vector_width: numba's CPU features for 512-bit vectors, where asked or where the case gains, unless
 the user chose them."""
 
+import json
 import os
 import subprocess
 import sys
@@ -117,9 +118,12 @@ def test_once_numba_has_compiled_the_width_stays():
 
 
 def test_numba_builds_its_target_with_the_first_compiled_function_not_before():
-    """The internal state settle_vector_width reads: absent after importing gossamer, present after an njit."""
-    script = ("import gossamer, gossamer.case, gossamer.scene\n"
+    """The internal state settle_vector_width reads: absent after importing gossamer and loading the plugins,
+    present after an njit."""
+    script = ("import gossamer, gossamer.case, gossamer.scene, gossamer.sweep\n"
+              "from gossamer.plugins import build_registry\n"
               "from gossamer.vector_width import numba_target_built\n"
+              "build_registry()  # the built-in plugins, their kernels not yet imported\n"
               "before = numba_target_built()\n"
               "import plugins.coulomb_kernels\n"
               "print(before, numba_target_built())\n")
@@ -133,8 +137,7 @@ def test_numba_builds_its_target_with_the_first_compiled_function_not_before():
 def test_gossamer_run_settles_the_width_by_the_case(tmp_path, threads, wide):
     """10 uniform threads of 100 nodes: 1,001 charged nodes, from WIDE_FROM; 2 threads: 201."""
     assert 2 * 100 + 1 < WIDE_FROM <= 10 * 100 + 1
-    env = {k: v for k, v in os.environ.items() if k not in ("GOSSAMER_VECTOR_WIDTH", "NUMBA_CPU_FEATURES",
-                                                           "GOSSAMER_NUMBA_CPU_FEATURES", "NUMBA_CPU_NAME")}
+    env = clean_environment()
     case = ROOT / "cases" / "paper" / "multi_thread_uniform.toml"
     done = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "--out", str(tmp_path / "run"),
                            "--set", f"threads.count={threads}", "--set", "time.t_end=1e-6",
@@ -142,3 +145,33 @@ def test_gossamer_run_settles_the_width_by_the_case(tmp_path, threads, wide):
     assert done.returncode == 0, done.stderr
     expected = "512-bit (GOSSAMER_VECTOR_WIDTH=auto)" if wide and host_has_avx512() else "numba's default"
     assert f"compiled kernels' vectors: {expected}" in done.stderr
+
+
+def clean_environment():
+    return {k: v for k, v in os.environ.items() if k not in ("GOSSAMER_VECTOR_WIDTH", "NUMBA_CPU_FEATURES",
+                                                            "GOSSAMER_NUMBA_CPU_FEATURES", "NUMBA_CPU_NAME")}
+
+
+@pytest.mark.parametrize("counts, wide", [([1, 2], False), ([2, 10], True)])
+def test_a_campaign_takes_the_width_of_its_largest_case(tmp_path, counts, wide):
+    """Every case of a sweep runs with the width its most charged case asks for (summary.json: wide_vectors)."""
+    sweep = tmp_path / "width.sweep.toml"
+    sweep.write_text(f'''[sweep]
+base = "{(ROOT / "cases" / "paper" / "multi_thread_uniform.toml").as_posix()}"
+mode = "product"
+
+[sweep.parameters]
+"threads.count" = {counts}
+
+[sweep.set]
+"time.t_end" = 1e-6
+"output.vtk" = false
+''')
+    out = tmp_path / "campaign"
+    done = subprocess.run([sys.executable, "-m", "gossamer.cli", "sweep", str(sweep), "--out", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=600, env=clean_environment())
+    assert done.returncode == 0, done.stdout + done.stderr
+    summaries = [json.loads(path.read_text()) for path in sorted(out.glob("cases/*/summary.json"))]
+    assert len(summaries) == 2
+    assert [summary["status"] for summary in summaries] == ["finished", "finished"]
+    assert {summary["wide_vectors"] for summary in summaries} == {wide and host_has_avx512()}
