@@ -106,17 +106,13 @@ NUMPY_UP_TO = 10_001  # charged nodes for which the numpy yardstick is measured 
 def scene_simulation(name: str, extra: list[str], t_end: float = 1.0, manager=None):
     """A Simulation of benchmark scene ``name`` with ``--set`` overrides ``extra``: PETSc started, no output.
 
-    The vector width follows the scene (``gossamer.vector_width``) where nothing compiled came first.
+    The Simulation chooses the vector width by the scene (``gossamer.vector_width``).
     """
-    from gossamer.petsc_init import init_petsc
-    from gossamer.vector_width import settle_for_case
-
-    case = scene_case(name, t_end, extra)
-    settle_for_case(case)
     from gossamer.simulation import Simulation
+    from gossamer.solver import init_petsc
 
     init_petsc([])
-    return Simulation(case, None, manager=manager, echo=False)
+    return Simulation(scene_case(name, t_end, extra), None, manager=manager, echo=False)
 
 
 def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = None) -> dict:
@@ -125,9 +121,6 @@ def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = 
     With ``budget`` (wall s) the scene stops after the first step past it, and
     the row holds what was done up to there (status 'budget', t_end reached).
     """
-    from gossamer.vector_width import settle_for_case
-
-    settle_for_case(scene_case(name, t_end, extra))  # before the plugins' kernels are imported
     from gossamer.plugins import plugin_manager
 
     manager = plugin_manager()

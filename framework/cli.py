@@ -18,12 +18,9 @@ from .errors import GossamerError
 
 def cmd_run(args) -> int:
     from .case import load_case
-    from .vector_width import settle_for_case
-
-    case = load_case(args.case, args.set or [])
-    settle_for_case(case)  # before the simulation's compiled kernels are imported
     from .simulation import Simulation, default_out_dir
 
+    case = load_case(args.case, args.set or [])
     out = Path(args.out) if args.out else default_out_dir(args.case)
     simulation = Simulation(case, out, echo=not args.quiet)
     summary = simulation.run(resume=args.resume)

@@ -26,7 +26,7 @@ from .plugins import build_registry, plugin_manager
 from .scene import build_scene
 from .solver import NewtonSolver
 from .stepping import Integrator, StepFailure
-from .vector_width import describe_width, wide_vectors
+from .vector_width import describe_width, settle_vector_width, wide_vectors
 
 
 @dataclass
@@ -97,6 +97,7 @@ class Simulation:
             check_case(case)
             field_model = far_field_model(case, self.registry, field_model)
         self.scene = build_scene(case, field_model)
+        settle_vector_width(int(self.scene.charged_nodes.size))  # before the terms compile their kernels
         self.terms, self.left_out = select_terms(self.scene, case, self.registry)
         if self.mode == "terminal":
             from .terminal import check_terms

@@ -39,8 +39,6 @@ import scipy.sparse.linalg as sla
 
 from .errors import CaseError
 from .petsc_init import init_petsc
-from .ring import RingPreconditioner
-from .substructure import SubstructuredLU, thread_band_keys
 
 
 PREFIX = "gossamer_"
@@ -119,6 +117,11 @@ class NewtonSolver:
     """SNES Newton line-search solver on the free DOFs of an assembler."""
 
     def __init__(self, assembler, solver_config: dict, PETSc=None):
+        # Compiled (numba) code, imported here so that importing the solver builds nothing in numba
+        # (gossamer.vector_width chooses the width by the case first).
+        from .ring import RingPreconditioner
+        from .substructure import SubstructuredLU, thread_band_keys
+
         self.PETSc = PETSc or init_petsc()
         self.assembler = assembler
         self.ftol = solver_config["ftol"]

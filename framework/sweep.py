@@ -63,7 +63,7 @@ from typing import Any
 from .case import OPEN_TABLES, SCHEMA, Case, case_id, parse_value, read_toml, suggest, validate
 from .errors import CaseError, GossamerError
 from .hookspecs import hookimpl
-from .vector_width import settle_vector_width
+from .vector_width import charged_nodes_of, settle_vector_width
 from .io.files import to_jsonable, write_json
 from .io.results import ResultsTable, flatten_summary
 
@@ -951,17 +951,14 @@ def most_charged_nodes(tasks: list[Task]) -> int:
 
     A case whose scene cannot be built counts none here; it fails in its own run, and the campaign goes on.
     """
-    from .scene import build_scene
-
     most = 0
     for task in tasks:
         if task.data is None:
             continue
         try:
-            scene = build_scene(Case(copy.deepcopy(task.data), task.source, Path(task.base_dir)), None)
+            most = max(most, charged_nodes_of(Case(copy.deepcopy(task.data), task.source, Path(task.base_dir))))
         except Exception:  # its own run reports why, as a failed case
             continue
-        most = max(most, int(scene.charged_nodes.size))
     return most
 
 

@@ -17,15 +17,16 @@ The same loops, summed in another order, agree to rounding.
 The price: code that runs 512-bit instructions now and then among Python
 work got slower on this machine (S1 0.25 against 0.15-0.19 s, S8u 2.5
 against 2.2-2.3 s, best of three, same iteration counts), as processors
-lower their clock for such instructions. So the width follows the case
-where it can: with ``GOSSAMER_VECTOR_WIDTH`` unset or ``auto``, ``gossamer
-run``, ``gossamer convergence``, ``gossamer sweep`` (by its most charged
-case) and the benchmark runner, which read their cases before any kernel
-compiles, take 512-bit vectors from ``WIDE_FROM`` charged nodes
-(:func:`settle_vector_width`; the plugins import their kernels where they
-use them, so loading them compiles nothing); ``512`` takes them in every
-process from import on (scripts that import ``gossamer.simulation``, and
-with it the solver's kernels, before they build a case), ``256`` never.
+lower their clock for such instructions. So the width follows the case:
+with ``GOSSAMER_VECTOR_WIDTH`` unset or ``auto``, a process takes 512-bit
+vectors when the first case it builds has ``WIDE_FROM`` charged nodes or
+more (:func:`settle_vector_width`: ``Simulation`` calls it with its
+scene, a campaign with its most charged case, ``gossamer convergence``
+with its base case). That holds while nothing has been compiled before:
+the plugins and the solver import their kernels where they use them, so
+importing gossamer and loading the plugins compile nothing. ``512`` takes
+512-bit vectors in every process from import on (for scripts that
+compile something of their own first), ``256`` never.
 
 Either way numba's ``NUMBA_CPU_FEATURES`` becomes the host's features less
 ``prefer-256-bit`` before any kernel is compiled, unless the user has set
@@ -66,9 +67,9 @@ def prefer_wide_vectors(environ=os.environ) -> bool:
 def settle_vector_width(charged_nodes: int, environ=os.environ) -> bool:
     """With GOSSAMER_VECTOR_WIDTH unset or 'auto', 512-bit vectors for a case of at least WIDE_FROM charged nodes.
 
-    To be called with the process's case before any compiled kernel is
-    imported (numba fixes the width when it builds its first function); later
-    it leaves the width as it is. Returns whether the process compiles for
+    To be called with the process's first case before anything is compiled
+    (numba fixes the width when it builds its first function); later it
+    leaves the width as it is. Returns whether the process compiles for
     512-bit vectors. Raises GossamerError for a value of the variable other
     than auto, 256 and 512.
     """
@@ -84,10 +85,15 @@ def settle_vector_width(charged_nodes: int, environ=os.environ) -> bool:
 
 
 def settle_for_case(case, environ=os.environ) -> bool:
-    """:func:`settle_vector_width` for a case's charged nodes (its scene built without a field: numpy only)."""
+    """:func:`settle_vector_width` for a case's charged nodes."""
+    return settle_vector_width(charged_nodes_of(case), environ)
+
+
+def charged_nodes_of(case) -> int:
+    """How many nodes of a case carry charge (its scene built without a field: numpy only, nothing compiled)."""
     from .scene import build_scene
 
-    return settle_vector_width(int(build_scene(case, None).charged_nodes.size), environ)
+    return int(build_scene(case, None).charged_nodes.size)
 
 
 def describe_width(environ=os.environ) -> str:

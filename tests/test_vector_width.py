@@ -175,3 +175,23 @@ mode = "product"
     assert len(summaries) == 2
     assert [summary["status"] for summary in summaries] == ["finished", "finished"]
     assert {summary["wide_vectors"] for summary in summaries} == {wide and host_has_avx512()}
+
+
+@pytest.mark.parametrize("compile_first, wide", [(False, True), (True, False)])
+def test_a_script_s_first_simulation_settles_the_width(tmp_path, compile_first, wide):
+    """Simulation settles the width by its scene unless something was compiled before it."""
+    script = ("import sys\n"
+              "from gossamer.case import load_case\n"
+              "from gossamer.simulation import Simulation\n"
+              "from gossamer.vector_width import wide_vectors\n"
+              + ("import numba\nnumba.njit(lambda x: x)\n" if compile_first else "") +
+              f"case = load_case({str(ROOT / 'cases' / 'paper' / 'multi_thread_uniform.toml')!r}, "
+              "['threads.count=10', 'output.vtk=false'])\n"
+              "Simulation(case, None, echo=False)\n"
+              "print('wide vectors:', wide_vectors())\n")
+    path = tmp_path / "script.py"
+    path.write_text(script)
+    done = subprocess.run([sys.executable, str(path)], capture_output=True, text=True, timeout=600,
+                          env=clean_environment())
+    assert done.returncode == 0, done.stderr
+    assert f"wide vectors: {wide and host_has_avx512()}" in done.stdout
