@@ -27,6 +27,7 @@ def test_runner_writes_one_row_per_scene(tmp_path):
     # by up to 0.5/newton ms.
     assert abs(float(row["ms_per_newton"]) - 1e3 * wall / newton) <= 0.005 + 0.5 / newton + 1e-9
     assert float(row["numpy_ms"]) > 0.0 and float(row["peak_mb"]) > 0.0
+    assert row["wide_vectors"] == "False"  # the session's GOSSAMER_VECTOR_WIDTH=256 (conftest)
 
 
 def test_a_wall_budget_ends_the_scene_and_keeps_what_was_done():
