@@ -1,5 +1,5 @@
-"""petsc4py started once per process, apart from the solver so that a command can start it before any
-compiled kernel is imported (:func:`gossamer.vector_width.settle_vector_width` must come first)."""
+"""petsc4py started once per process (in a module of its own: importing it compiles nothing, so the
+vector width can still follow the case, :mod:`gossamer.vector_width`)."""
 
 import sys
 

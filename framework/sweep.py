@@ -63,9 +63,9 @@ from typing import Any
 from .case import OPEN_TABLES, SCHEMA, Case, case_id, parse_value, read_toml, suggest, validate
 from .errors import CaseError, GossamerError
 from .hookspecs import hookimpl
-from .vector_width import charged_nodes_of, settle_vector_width
 from .io.files import to_jsonable, write_json
 from .io.results import ResultsTable, flatten_summary
+from .vector_width import charged_nodes_of, settle_vector_width
 
 K_E = 8.9875517923e9  # Coulomb constant (N m^2 / C^2)
 

@@ -15,7 +15,7 @@ from gossamer.case import at_least, non_negative, positive
 from gossamer.vector_width import wide_vectors
 
 # Compiled kernels are imported where they are used: loading the plugins then builds nothing in numba,
-# so a command can still choose the vector width by its case (gossamer.vector_width).
+# so the vector width can still follow the case (gossamer.vector_width).
 
 # 'auto' keeps every pair in the Jacobian up to this many charged nodes, and this many on one thread:
 # the pairs along a thread fill its band in the LU. Measured (one thread, uniform charge, 1 s):

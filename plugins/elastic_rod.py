@@ -23,7 +23,7 @@ from gossamer import ForceTerm, Key, hookimpl
 from . import der_kernels as der
 
 # Compiled kernels are imported where they are used: loading the plugins then builds nothing in numba,
-# so a command can still choose the vector width by its case (gossamer.vector_width).
+# so the vector width can still follow the case (gossamer.vector_width).
 
 
 class ElasticRod(ForceTerm):
