@@ -106,8 +106,7 @@ def describe_width(environ=os.environ) -> str:
 
 def numba_target_built() -> bool:
     """Whether numba has built its CPU target in this process (it does so for the first compiled function)."""
-    numba = sys.modules.get("numba")
-    if numba is None:
+    if "numba" not in sys.modules:
         return False
     from numba.core.registry import cpu_target
 
