@@ -11,7 +11,7 @@ value 8.9875517923e9. The spider (node 0, Q_s) takes part only when
 import numpy as np
 
 from gossamer import CaseError, ForceTerm, Key, RunFailure, hookimpl
-from gossamer.case import at_least, non_negative, positive
+from gossamer.case import at_least, in_range, non_negative, positive
 from gossamer.vector_width import wide_vectors
 
 # Compiled kernels are imported where they are used: loading the plugins then builds nothing in numba,
@@ -25,6 +25,8 @@ EXACT_UP_TO = 100
 EXACT_PER_THREAD = 25
 # Callers of jacobian_action that accept this relative error or more get the single-precision pass.
 SINGLE_RTOL = 1e-6
+# far_action = "auto" tries the tree from this many charged nodes (S32u has 3,200, S100u 10,000).
+TREE_FROM = 2_000
 
 
 def coulomb_nodes(scene):
@@ -135,6 +137,13 @@ class Coulomb(ForceTerm):
         "spider_layers": Key("int", 2, "-", "near block: every pair on two threads whose positions along "
                              "them are both below this (the crowd at the spider, where all threads meet); "
                              "these pairs stay in the lean preconditioner", at_least(0)),
+        "far_action": Key("str", "auto", "-", "the far pairs' Jacobian action for GMRES: direct (every pair, "
+                          "single precision); tree (a Barnes-Hut tree to second order); auto: the tree from "
+                          "2,000 charged nodes where its counted work is below the direct pass's, else direct",
+                          None, ("auto", "direct", "tree")),
+        "tree_theta": Key("float", 0.5, "-", "tree: a cell of radius rho is taken whole from distances above "
+                          "(rho + rho_target)/theta; the error grows as theta^3", in_range(0.05, 1.0)),
+        "tree_leaf": Key("int", 16, "-", "tree: nodes per leaf at most", at_least(2)),
     }
 
     @classmethod
@@ -174,6 +183,7 @@ class Coulomb(ForceTerm):
         self.node_stencils = scene.node_dofs(nodes)
         self.min_distance = self.config["min_distance"] or 2.0 * scene.case["threads"]["radius"]
         self.refine = wide_vectors()  # the forces' Newton-refined inverse distance pays with 512-bit vectors only
+        self.tree = None  # the far action's tree at the last positions (far_action "tree" or "auto")
         x0 = scene.positions(scene.q0)[nodes]
         d, _, _ = self.closest_pair(x0)
         if d < self.min_distance:
@@ -271,13 +281,17 @@ class Coulomb(ForceTerm):
         Every pair once, less the near pairs (their share is ~eps of the
         near coupling, far below the Krylov tolerance). With ``rtol`` of at
         least SINGLE_RTOL the all-pairs pass runs in single precision
-        (:func:`single_precision_action`).
+        (:func:`single_precision_action`), or on the tree of :mod:`coulomb_tree`
+        (``far_action``: always with "tree", where its cost rule says it pays with "auto").
         """
         from .coulomb_kernels import all_pairs_action, pair_action
 
         x = self.scene.positions(q)[self.nodes]
         d = dq[self.node_stencils]
-        if rtol >= SINGLE_RTOL:
+        tree = self.tree_at(x) if rtol >= SINGLE_RTOL else None
+        if tree is not None and (tree.pays or self.config["far_action"] == "tree"):
+            total = tree.action(d)
+        elif rtol >= SINGLE_RTOL:
             total = single_precision_action(x, self.charge, self.k_e, d)
         else:
             zero = np.zeros(x.shape[0])
@@ -285,6 +299,21 @@ class Coulomb(ForceTerm):
                                      *np.ascontiguousarray(d.T), 1.0)
         return [None, total - pair_action(np.ascontiguousarray(x), self.pair_a, self.pair_b, self.qq,
                                           np.ascontiguousarray(d))]
+
+    def tree_at(self, x):
+        """The far action's tree at positions x (built when they changed); None where it is not to be tried.
+
+        "auto" tries it from TREE_FROM charged nodes: below, the direct pass takes a fraction of a millisecond.
+        """
+        choice = self.config["far_action"]
+        if choice == "direct" or (choice == "auto" and x.shape[0] < TREE_FROM):
+            return None
+        if self.tree is None or not self.tree.holds(x):
+            from .coulomb_tree import TreeLinearisation
+
+            self.tree = TreeLinearisation(x, self.charge, self.k_e, self.config["tree_theta"],
+                                          self.config["tree_leaf"])
+        return self.tree
 
     def ring_rows(self, q, frames, relative, row_thread):
         """The far pairs' dF/dx on the marked threads' rows in thread frames (:func:`ring_far_rows`)."""
