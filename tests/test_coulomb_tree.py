@@ -6,9 +6,10 @@ the series stops at second order, so a far cell's share errs by about
 first-order series would cut it fourfold, which the bounds [6, 10] tell
 apart; measured 11.6, 9.9, 8.5 and 8.0 from rho/R = 1/8 to 1/128, the
 pair of the test at 1/32 and 1/64). On the test's thread bundle the whole
-action errs by 3e-8 at theta = 0.3 and 1.6e-6 at 0.5 with the near pairs
-in double precision; the bounds leave a factor of 6-10 (at S100u's states
-5e-6 to 6e-5 at 0.5, `benchmarks/tree_action.py`). The near pairs in single
+action errs by 3e-8 at theta = 0.3, 1.6e-6 at 0.5 and 4.8e-6 at 0.6 (the
+default) with the near pairs in double precision; the bounds leave a
+factor of 6-10 (at S100u's states 5e-6 to 6e-5 at 0.5 and 2e-5 to 1.3e-4
+at 0.6, `benchmarks/tree_action.py`). The near pairs in single
 precision add a few 1e-7 (float32's rounding, as the direct pass's).
 """
 
@@ -75,7 +76,7 @@ def test_far_cells_follow_the_series_to_second_order():
     assert 6.0 < coarse / fine < 10.0
 
 
-@pytest.mark.parametrize("theta, bound", [(0.3, 3e-7), (0.5, 1e-5)])
+@pytest.mark.parametrize("theta, bound", [(0.3, 3e-7), (0.5, 1e-5), (0.6, 3e-5)])
 def test_tree_action_against_the_direct_one_on_a_thread_bundle(theta, bound):
     x, charge, d = bundle(count=8, per=100, gap=2e-3, offset=0.0, seed=1)
     tree = TreeLinearisation(x, charge, K_E, theta=theta, leaf=16, single=False)
