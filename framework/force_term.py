@@ -98,6 +98,10 @@ class ForceTerm:
     def begin_step(self, q_old: np.ndarray, step: StepContext) -> None:
         """Called once before the Newton solve of a step (e.g. store old frames)."""
 
+    def method_note(self) -> str | None:
+        """A line for the run's description on a choice the term made for this scene (default None: none)."""
+        return None
+
     def evaluate(self, q: np.ndarray, step: StepContext, jacobian: bool = True):
         """Local forces and Jacobians, one ``(F, dFdq)`` pair per stencil block.
 

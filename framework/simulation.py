@@ -127,6 +127,7 @@ class Simulation:
         elif self.solver.P_lean is not None:
             lines.append("lean preconditioner: PETSc's sparse LU" +
                          (f" (not substructured: {self.solver.lean_lu_note})" if self.solver.lean_lu_note else ""))
+        lines.extend(f"{term.name}: {note}" for term in self.terms if (note := term.method_note()))
         lines.append(f"compiled kernels' vectors: {describe_width()}")
         return "\n".join(lines)
 

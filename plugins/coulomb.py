@@ -296,6 +296,18 @@ class Coulomb(ForceTerm):
         return [None, total - pair_action(np.ascontiguousarray(x), self.pair_a, self.pair_b, self.qq,
                                           np.ascontiguousarray(d))]
 
+    def method_note(self):
+        """How GMRES gets the far pairs' action (matrix_free only)."""
+        if not self.has_action:
+            return None
+        choice = self.config["far_action"]
+        tree = f"a Barnes-Hut tree (theta {self.config['tree_theta']:g}, leaves of {self.config['tree_leaf']})"
+        if choice == "direct" or (choice == "auto" and self.nodes.size < TREE_FROM):
+            return "far pairs' action for GMRES: every pair (single precision)"
+        if choice == "tree":
+            return f"far pairs' action for GMRES: {tree}"
+        return f"far pairs' action for GMRES: {tree} where its counted work is below the direct pass's"
+
     def tree_at(self, x):
         """The far action's tree at positions x (built when they changed); None where it is not to be tried.
 

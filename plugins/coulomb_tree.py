@@ -20,6 +20,8 @@ Units as the direct kernels: x in m, q in C, the action in N per unit of d.
 import numpy as np
 from numba import njit
 
+from .coulomb_kernels import pair_share
+
 FAST = {"fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}, "error_model": "numpy", "cache": True}
 
 
@@ -189,13 +191,10 @@ def near_action(leaves, lo, hi, src_start, src, targets, sources, dx, dy, dz, on
                 # Zero for the target itself, through a select: nodes apart are never at one point (the
                 # forces refuse closer than min_distance), so r2 = 0 is the pair i = k.
                 inv = one / np.sqrt(r2) if r2 > zero else zero
-                inv2 = inv * inv
-                c3 = kq[k] * inv2 * inv
-                ux, uy, uz = ui - kdx[k], vi - kdy[k], wi - kdz[k]
-                c5 = three * c3 * inv2 * (rx * ux + ry * uy + rz * uz)
-                ax += c3 * ux - c5 * rx
-                ay += c3 * uy - c5 * ry
-                az += c3 * uz - c5 * rz
+                tx, ty, tz = pair_share(rx, ry, rz, ui - kdx[k], vi - kdy[k], wi - kdz[k], kq[k], inv, three)
+                ax += tx
+                ay += ty
+                az += tz
             out[m, 0], out[m, 1], out[m, 2] = ax, ay, az
     return out
 

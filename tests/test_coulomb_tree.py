@@ -159,3 +159,22 @@ def test_tree_options_are_checked():
     raw["plugins"]["coulomb"].update({"far_action": "tree", "tree_theta": 1.5})
     with pytest.raises(CaseError, match="tree_theta"):
         Simulation(case_from_dict(raw), echo=False)
+
+
+@pytest.mark.parametrize("choice, line", [
+    ("auto", "coulomb: far pairs' action for GMRES: every pair (single precision)"),   # 90 nodes < TREE_FROM
+    ("direct", "coulomb: far pairs' action for GMRES: every pair (single precision)"),
+    ("tree", "coulomb: far pairs' action for GMRES: a Barnes-Hut tree (theta 0.6, leaves of 16)"),
+])
+def test_the_run_description_names_the_far_action(choice, line):
+    raw = raw_case()
+    raw["plugins"]["coulomb"]["far_action"] = choice
+    description = Simulation(case_from_dict(raw), echo=False).describe()
+    assert line in description.splitlines()
+
+
+def test_the_auto_line_above_tree_from(monkeypatch):
+    monkeypatch.setattr(coulomb, "TREE_FROM", 50)
+    description = Simulation(case_from_dict(raw_case()), echo=False).describe()
+    assert ("coulomb: far pairs' action for GMRES: a Barnes-Hut tree (theta 0.6, leaves of 16) where its "
+            "counted work is below the direct pass's") in description.splitlines()
