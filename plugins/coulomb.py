@@ -200,8 +200,8 @@ class Coulomb(ForceTerm):
     def closest_pair(self, x):
         """(distance, i, k) of the closest charged pair, nodes global; x holds the charged nodes.
 
-        Each node's nearest other node from a kd-tree (scipy's cKDTree): O(n log n), 10 ms at S100u's
-        10,000 nodes, where a scan of all pairs took 2 s.
+        Each node's nearest other node from a kd-tree (scipy's cKDTree): O(n log n), 17 ms at S100u's
+        10,000 nodes, where a scan of all pairs took 3.6 s (docs/performance.md).
         """
         from scipy.spatial import cKDTree
 
@@ -300,21 +300,25 @@ class Coulomb(ForceTerm):
         """How GMRES gets the far pairs' action (matrix_free only)."""
         if not self.has_action:
             return None
-        choice = self.config["far_action"]
         tree = f"a Barnes-Hut tree (theta {self.config['tree_theta']:g}, leaves of {self.config['tree_leaf']})"
-        if choice == "direct" or (choice == "auto" and self.nodes.size < TREE_FROM):
+        if not self.tree_tried:
             return "far pairs' action for GMRES: every pair (single precision)"
-        if choice == "tree":
+        if self.config["far_action"] == "tree":
             return f"far pairs' action for GMRES: {tree}"
         return f"far pairs' action for GMRES: {tree} where its counted work is below the direct pass's"
 
-    def tree_at(self, x):
-        """The far action's tree at positions x (built when they changed); None where it is not to be tried.
+    @property
+    def tree_tried(self) -> bool:
+        """Whether the far action tries the tree: far_action "tree", or "auto" from TREE_FROM charged nodes.
 
-        "auto" tries it from TREE_FROM charged nodes: below, the direct pass takes a fraction of a millisecond.
+        Below TREE_FROM the direct pass takes a fraction of a millisecond.
         """
         choice = self.config["far_action"]
-        if choice == "direct" or (choice == "auto" and x.shape[0] < TREE_FROM):
+        return choice == "tree" or (choice == "auto" and self.nodes.size >= TREE_FROM)
+
+    def tree_at(self, x):
+        """The far action's tree at positions x (built when they changed); None unless :attr:`tree_tried`."""
+        if not self.tree_tried:
             return None
         if self.tree is None or not self.tree.holds(x):
             from .coulomb_tree import TreeLinearisation
