@@ -27,6 +27,10 @@ EXACT_PER_THREAD = 25
 SINGLE_RTOL = 1e-6
 # far_action = "auto" tries the tree from this many charged nodes (S32u has 3,200, S100u 10,000).
 TREE_FROM = 2_000
+# The tree serves callers that accept this relative error or more: GMRES at its default ksp_rtol of 1e-4
+# asks for a tenth of it. The tree's action errs by about 1e-4 at S100u's states (theta 0.6), GMRES's own
+# tolerance, which it then reaches about (docs/engine.md); a tighter ksp_rtol gets the direct pass.
+TREE_RTOL = 1e-5
 
 
 def coulomb_nodes(scene):
@@ -115,7 +119,9 @@ class Coulomb(ForceTerm):
     """
 
     name = "coulomb"
-    action_symmetric = True  # the far pairs' Jacobian is the Hessian of the Coulomb energy
+    # The far pairs' Jacobian is the Hessian of the Coulomb energy; the tree's action (far_action) is so to
+    # its error only, which a transpose-using SNES type then sees as well.
+    action_symmetric = True
     description = "Coulomb repulsion k_e q_i q_k r/|r|^3 between charged nodes"
     order = 40
     options = {
@@ -142,7 +148,8 @@ class Coulomb(ForceTerm):
                           "2,000 charged nodes where its counted work is below the direct pass's, else direct",
                           None, ("auto", "direct", "tree")),
         "tree_theta": Key("float", 0.6, "-", "tree: a cell of radius rho is taken whole from distances above "
-                          "(rho + rho_target)/theta; the error grows as theta^3", in_range(0.05, 1.0)),
+                          "(rho + rho_target)/theta; the error grows as theta^3 (at most 0.9: towards 1 the "
+                          "series stops converging)", in_range(0.05, 0.9)),
         "tree_leaf": Key("int", 16, "-", "tree: nodes per leaf at most", at_least(2)),
     }
 
@@ -277,14 +284,15 @@ class Coulomb(ForceTerm):
         Every pair once, less the near pairs (their share is ~eps of the
         near coupling, far below the Krylov tolerance). With ``rtol`` of at
         least SINGLE_RTOL the all-pairs pass runs in single precision
-        (:func:`single_precision_action`), or on the tree of :mod:`coulomb_tree`
-        (``far_action``: always with "tree", where its cost rule says it pays with "auto").
+        (:func:`single_precision_action`); with at least TREE_RTOL on the tree of
+        :mod:`coulomb_tree` (``far_action``: always with "tree", where its cost rule says it pays
+        with "auto").
         """
         from .coulomb_kernels import all_pairs_action, pair_action
 
         x = self.scene.positions(q)[self.nodes]
         d = dq[self.node_stencils]
-        tree = self.tree_at(x) if rtol >= SINGLE_RTOL else None
+        tree = self.tree_at(x) if rtol >= TREE_RTOL else None
         if tree is not None and (tree.pays or self.config["far_action"] == "tree"):
             total = tree.action(d)
         elif rtol >= SINGLE_RTOL:

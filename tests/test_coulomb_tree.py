@@ -23,8 +23,8 @@ import gossamer_plugins.coulomb_tree as coulomb_tree
 from gossamer import CaseError, case_from_dict
 from gossamer.simulation import Simulation
 from gossamer.testing import perturbed_states, scene_for, step_context
-from gossamer_plugins.coulomb import SINGLE_RTOL, Coulomb
-from gossamer_plugins.coulomb_tree import TreeLinearisation, build_tree, interaction_lists
+from gossamer_plugins.coulomb import SINGLE_RTOL, TREE_RTOL, Coulomb
+from gossamer_plugins.coulomb_tree import TreeLinearisation, build_tree, dipole_moments, interaction_lists
 from tests.test_single_precision import bundle, double_action, raw_case
 
 K_E = 8.9875517923e9
@@ -70,6 +70,22 @@ def far_share_error(separation):
     return relative_error(tree.action(d) - (double_action(x, charge, d) - cross), cross)
 
 
+def test_parents_shift_their_childrens_dipole_moments_to_the_direct_sums():
+    """dipole_moments builds parents from children (s -> s + e); each cell must equal its nodes' own sums."""
+    rng = np.random.default_rng(7)
+    x, ps = rng.standard_normal((300, 3)), rng.standard_normal((300, 3))
+    order, lo, hi, child, centre, _ = build_tree(x, 8)
+    xs, pss = x[order], ps[order]
+    P0, P1, P2 = dipole_moments(xs, pss, lo, hi, child, centre)
+    assert (child >= 0).sum() > 10                                # parents of parents are checked too
+    for j in range(lo.size):
+        s = xs[lo[j]:hi[j]] - centre[j]
+        p = pss[lo[j]:hi[j]]
+        np.testing.assert_allclose(P0[j], p.sum(axis=0), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(P1[j], p.T @ s, rtol=1e-12, atol=1e-11)
+        np.testing.assert_allclose(P2[j], np.einsum("ka,kb,kc->abc", p, s, s), rtol=1e-12, atol=1e-10)
+
+
 def test_far_cells_follow_the_series_to_second_order():
     coarse, fine = far_share_error(0.32), far_share_error(0.64)
     assert fine < 1e-5
@@ -105,29 +121,32 @@ def test_coulomb_takes_the_tree_only_where_its_counted_cost_is_lower(monkeypatch
     dq = np.random.default_rng(2).standard_normal(scene.ndof)
     direct = Coulomb(scene, {"jacobian": "matrix_free", "far_action": "direct"})
     auto = Coulomb(scene, {"jacobian": "matrix_free"})
-    _, reference = direct.jacobian_action(q, step, dq, rtol=SINGLE_RTOL)
-    _, small = auto.jacobian_action(q, step, dq, rtol=SINGLE_RTOL)
+    _, reference = direct.jacobian_action(q, step, dq, rtol=TREE_RTOL)
+    _, small = auto.jacobian_action(q, step, dq, rtol=TREE_RTOL)
     assert auto.tree is None                                     # 160 nodes: below TREE_FROM, no tree built
     np.testing.assert_array_equal(small, reference)
 
     monkeypatch.setattr(coulomb, "TREE_FROM", 100)
-    auto.jacobian_action(q, step, dq, rtol=SINGLE_RTOL)
+    auto.jacobian_action(q, step, dq, rtol=TREE_RTOL)
     assert auto.tree is not None and not auto.tree.pays         # built, but the direct pass is cheaper here
     monkeypatch.setattr(coulomb_tree, "DIRECT_PAIR_NS", 1e6)     # the rule now says the tree pays
     auto.tree = None
-    _, taken = auto.jacobian_action(q, step, dq, rtol=SINGLE_RTOL)
+    _, taken = auto.jacobian_action(q, step, dq, rtol=TREE_RTOL)
     assert auto.tree.pays and not np.array_equal(taken, reference)
     tree = Coulomb(scene, {"jacobian": "matrix_free", "far_action": "tree"})
-    np.testing.assert_array_equal(tree.jacobian_action(q, step, dq, rtol=SINGLE_RTOL)[1], taken)
+    np.testing.assert_array_equal(tree.jacobian_action(q, step, dq, rtol=TREE_RTOL)[1], taken)
     x = scene.positions(q)[tree.nodes]
     scale = np.abs(double_action(x, tree.charge, dq[tree.node_stencils])).max()
     assert np.abs(taken - reference).max() < 1e-4 * scale
     built = tree.tree
-    tree.jacobian_action(q, step, 2.0 * dq, rtol=SINGLE_RTOL)
+    tree.jacobian_action(q, step, 2.0 * dq, rtol=TREE_RTOL)
     assert tree.tree is built                                    # the same positions reuse the tree
     _, exact = tree.jacobian_action(q, step, dq)
     _, exact_direct = direct.jacobian_action(q, step, dq)
-    np.testing.assert_array_equal(exact, exact_direct)           # rtol below SINGLE_RTOL: the double pass
+    np.testing.assert_array_equal(exact, exact_direct)           # rtol 0: the double pass
+    _, single = tree.jacobian_action(q, step, dq, rtol=SINGLE_RTOL)
+    _, single_direct = direct.jacobian_action(q, step, dq, rtol=SINGLE_RTOL)
+    np.testing.assert_array_equal(single, single_direct)         # below TREE_RTOL: the direct single pass
 
 
 def test_tree_and_direct_actions_reach_the_same_states():
@@ -154,9 +173,11 @@ def test_tree_and_direct_actions_reach_the_same_states():
     assert np.max(np.abs(runs["tree"].integrator.q[:n3] - runs["direct"].integrator.q[:n3])) < 1e-8
 
 
-def test_tree_options_are_checked():
+@pytest.mark.parametrize("theta", [1.0, 1.5])
+def test_tree_options_are_checked(theta):
+    """Towards theta = 1 a target's own ancestor can pass as far by rounding: the key stops at 0.9."""
     raw = raw_case()
-    raw["plugins"]["coulomb"].update({"far_action": "tree", "tree_theta": 1.5})
+    raw["plugins"]["coulomb"].update({"far_action": "tree", "tree_theta": theta})
     with pytest.raises(CaseError, match="tree_theta"):
         Simulation(case_from_dict(raw), echo=False)
 
