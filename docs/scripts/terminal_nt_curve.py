@@ -86,7 +86,7 @@ def plot(rows) -> None:
     colours = dict(zip(LIFTS, ["tab:blue", "tab:orange", "tab:green"]))
     for distribution in ("tip", "uniform"):
         for lift in LIFTS:
-            pts = sorted((int(r["n_t"]), float(r["v_bar"]), float(r["tip_spread"]), r["stable"] == "True")
+            pts = sorted((int(r["n_t"]), float(r["v_bar"]), float(r["tip_spread"]), str(r["stable"]) == "True")
                          for r in rows if r["distribution"] == distribution and float(r["F_l_bar"]) == lift
                          and r["status"] == "finished" and int(r["N_t"]) == nodes_for(distribution, int(r["n_t"])))
             if not pts:
