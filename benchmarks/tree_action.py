@@ -6,7 +6,7 @@ States are those ``benchmarks/hard_steps.py march`` saves. For each state,
 leaf size and theta: the largest error of the tree's action on a random d
 relative to the largest entry of the exact double-precision all-pairs
 action, the tree's build (once per Newton iteration) and one action
-(fastest of three), its far evaluations and near pairs, the cost rule's
+(fastest of three after a first call), its far evaluations and near pairs, the cost rule's
 verdict, and the direct single-precision pass GMRES otherwise takes.
 """
 
@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-import time
 from pathlib import Path
 
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
@@ -23,16 +22,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMB
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
-
-
-def fastest(call, repeats: int = 3):
-    """(ms of the fastest of ``repeats`` calls, the last result)."""
-    best, out = np.inf, None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = call()
-        best = min(best, time.perf_counter() - start)
-    return 1e3 * best, out
 
 
 def main(argv=None) -> int:
@@ -43,6 +32,7 @@ def main(argv=None) -> int:
     parser.add_argument("--leaf", default="16")
     args = parser.parse_args(argv)
 
+    from benchmarks.cluster_action import best_s
     from benchmarks.hard_steps import build, coulomb_term
     from gossamer_plugins.coulomb import single_precision_action
     from gossamer_plugins.coulomb_kernels import all_pairs_action
@@ -58,16 +48,16 @@ def main(argv=None) -> int:
         zero = np.zeros(x.shape[0])
         exact = all_pairs_action(*np.ascontiguousarray(x.T), zero, zero, zero, term.charge, term.k_e,
                                  *np.ascontiguousarray(d.T), 1.0)
-        direct_ms, _ = fastest(lambda: single_precision_action(x, term.charge, term.k_e, d))
+        direct_s, _ = best_s(lambda: single_precision_action(x, term.charge, term.k_e, d), 3)
         print(f"{Path(path).name} (t = {float(state['t']):.3g} s, {x.shape[0]} nodes): "
-              f"direct single-precision action {direct_ms:.1f} ms")
+              f"direct single-precision action {1e3 * direct_s:.1f} ms")
         for leaf in (int(v) for v in args.leaf.split(",")):
             for theta in (float(v) for v in args.theta.split(",")):
-                build_ms, tree = fastest(lambda: TreeLinearisation(x, term.charge, term.k_e, theta, leaf), 2)
-                action_ms, out = fastest(lambda: tree.action(d))
+                build_s, tree = best_s(lambda: TreeLinearisation(x, term.charge, term.k_e, theta, leaf), 2)
+                action_s, out = best_s(lambda: tree.action(d), 3)
                 error = np.abs(out - exact).max() / np.abs(exact).max()
-                print(f"  leaf {leaf}, theta {theta}: error {error:.1e}, build {build_ms:.1f} ms, action "
-                      f"{action_ms:.1f} ms, {tree.far_evals} far evaluations, {tree.near_pairs} near pairs, "
+                print(f"  leaf {leaf}, theta {theta}: error {error:.1e}, build {1e3 * build_s:.1f} ms, action "
+                      f"{1e3 * action_s:.1f} ms, {tree.far_evals} far evaluations, {tree.near_pairs} near pairs, "
                       f"{'pays' if tree.pays else 'does not pay'}", flush=True)
     return 0
 

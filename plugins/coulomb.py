@@ -356,20 +356,15 @@ def single_precision_action(x, charge, k_e, d):
     double-precision pass: 2e-7 to 4e-7 of the action, 1e-6 to 3e-6 of the
     far pairs' share at S8u's states (tests/test_single_precision.py).
     """
-    from .coulomb_kernels import all_pairs_action
+    from .coulomb_kernels import all_pairs_action, high_low
 
     d_max = np.abs(d).max()
     if not d_max > 0.0:
         return np.zeros_like(d) if d_max == 0.0 else np.full_like(d, np.nan)
-    centre = x.mean(axis=0)
-    span = np.abs(x - centre).max() or 1.0
     q_max = np.abs(charge).max() or 1.0
     single = np.float32
-    scaled = (x - centre) / span
-    high = scaled.astype(single)
-    low = (scaled - high).astype(single)
-    return all_pairs_action(*np.ascontiguousarray(high.T), *np.ascontiguousarray(low.T),
-                            (charge / q_max).astype(single), k_e * q_max * q_max * d_max / span ** 3,
+    high, low, span = high_low(x, single)
+    return all_pairs_action(*high, *low, (charge / q_max).astype(single), k_e * q_max * q_max * d_max / span ** 3,
                             *np.ascontiguousarray((d / d_max).T, dtype=single), single(1.0))
 
 

@@ -144,6 +144,21 @@ def pair_forces(x, a, b, qq, jacobian):
     return F, J, d_min, p_min
 
 
+def high_low(x, precision):
+    """Positions x (n, 3) about their centre in units of their span, as high and low parts of ``precision``.
+
+    Returns (high, low, span): x - centre = span (high + low), each part (3, n)
+    contiguous per component. Single-precision pairs then err by eps |r|, not
+    eps |x| (see :func:`all_pairs_action`).
+    """
+    centre = x.mean(axis=0)
+    span = np.abs(x - centre).max() or 1.0
+    scaled = (x - centre) / span
+    high = scaled.astype(precision)
+    low = (scaled - high).astype(precision)
+    return np.ascontiguousarray(high.T), np.ascontiguousarray(low.T), span
+
+
 # Partners per tile of the all-pairs passes: at most 256, so a tile's positions, charges and partner
 # sums (double precision too) stay in L1.
 TILE_MIN, TILE_MAX = 64, 256

@@ -20,7 +20,7 @@ Units as the direct kernels: x in m, q in C, the action in N per unit of d.
 import numpy as np
 from numba import njit
 
-from .coulomb_kernels import pair_share
+from .coulomb_kernels import high_low, pair_share
 
 FAST = {"fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}, "error_model": "numpy", "cache": True}
 
@@ -197,26 +197,6 @@ def near_action(leaves, lo, hi, src_start, src, targets, sources, dx, dy, dz, on
                 az += tz
             out[m, 0], out[m, 1], out[m, 2] = ax, ay, az
     return out
-
-
-@njit(cache=True)
-def charge_moments(xs, qs, lo, hi, centre):
-    """Per cell: Q (C), D (3, C m) and M (3, 3, C m^2) about its centre; xs, qs in tree order."""
-    count = lo.shape[0]
-    Q = np.zeros(count)
-    D = np.zeros((count, 3))
-    M = np.zeros((count, 3, 3))
-    for j in range(count):
-        for m in range(lo[j], hi[j]):
-            q = qs[m]
-            s0, s1, s2 = xs[m, 0] - centre[j, 0], xs[m, 1] - centre[j, 1], xs[m, 2] - centre[j, 2]
-            s = (s0, s1, s2)
-            Q[j] += q
-            for a in range(3):
-                D[j, a] += q * s[a]
-                for b in range(3):
-                    M[j, a, b] += q * s[a] * s[b]
-    return Q, D, M
 
 
 @njit(cache=True)
@@ -495,24 +475,25 @@ class TreeLinearisation:
         order, lo, hi, child, centre, radius = build_tree(np.ascontiguousarray(x), leaf)
         leaves, far_start, far, near_start, near = interaction_lists(lo, hi, child, centre, radius, theta)
         xs, qs = np.ascontiguousarray(x[order]), np.ascontiguousarray(charge[order])
-        Q, D, M = charge_moments(xs, qs, lo, hi, centre)
+        # The charges' moments are the dipoles' of "dipoles" (q, 0, 0): Q = P0_x, D = P1_x., M = P2_x..
+        charges = np.zeros_like(xs)
+        charges[:, 0] = qs
+        P0, P1, P2 = dipole_moments(xs, charges, lo, hi, child, centre)
+        Q, D, M = P0[:, 0].copy(), np.ascontiguousarray(P1[:, 0]), np.ascontiguousarray(P2[:, 0])
         self.order, self.xs, self.qs, self.lo, self.hi, self.centre = order, xs, qs, lo, hi, centre
         self.child = child
         self.leaves, self.far_start, self.far = leaves, far_start, far
         self.state = far_state(far, centre, Q, D, M)
-        self.sources = near_sources(lo, hi, near_start, near)
+        self.near_runs = near_sources(lo, hi, near_start, near)   # (src_start, src)
         self.precision = np.float32 if single else np.float64
-        self.span = np.abs(xs - xs.mean(axis=0)).max() or 1.0
         self.q_max = np.abs(qs).max() or 1.0
-        scaled = (xs - xs.mean(axis=0)) / self.span
-        high = scaled.astype(self.precision)
-        low = (scaled - high).astype(self.precision)
-        src = self.sources[1]
-        self.near_targets = (*np.ascontiguousarray(high.T), *np.ascontiguousarray(low.T))
-        self.near_sources = tuple(gather(v, src) for v in (*self.near_targets, (qs / self.q_max).astype(self.precision)))
+        high, low, self.span = high_low(xs, self.precision)
+        self.near_targets = (*high, *low)
+        self.near_sources = tuple(gather(v, self.near_runs[1])
+                                  for v in (*self.near_targets, (qs / self.q_max).astype(self.precision)))
         targets = hi[leaves] - lo[leaves]
         self.far_evals = int(np.dot(np.diff(far_start), targets))
-        self.near_pairs = int(np.dot(np.diff(self.sources[0]), targets))
+        self.near_pairs = int(np.dot(np.diff(self.near_runs[0]), targets))
         n = x.shape[0]
         self.pays = (FAR_EVAL_NS * self.far_evals + NEAR_PAIR_NS * self.near_pairs
                      < TREE_MARGIN * DIRECT_PAIR_NS * 0.5 * n * (n - 1))
@@ -528,7 +509,7 @@ class TreeLinearisation:
         if not d_max > 0.0:
             return np.zeros_like(d) if d_max == 0.0 else np.full_like(d, np.nan)
         one = self.precision(1.0)
-        near = near_action(self.leaves, self.lo, self.hi, *self.sources, self.near_targets, self.near_sources,
+        near = near_action(self.leaves, self.lo, self.hi, *self.near_runs, self.near_targets, self.near_sources,
                            *np.ascontiguousarray((ds / d_max).T, dtype=self.precision), one)
         near *= self.q_max * d_max / self.span ** 3
         out = tree_action(self.xs, self.qs, ds, self.lo, self.hi, self.child, self.centre, self.leaves, self.far_start,
