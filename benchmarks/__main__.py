@@ -9,7 +9,7 @@ S1 one thread (the chamber case), S2t/S2u, S8t/S8u two and eight threads with ti
 charge, S32u and S100u 32 and 100 threads with uniform charge, S100ul 100 uniform threads at
 the paper's lift F_l_bar = 2.5 (3.31 nC in all). Each scene runs in its own
 process (so peak memory is its own, and its vector width follows the scene:
-``gossamer.vector_width``, the column ``wide_vectors``) with BLAS and OpenMP
+``gossamer.core.vector_width``, the column ``wide_vectors``) with BLAS and OpenMP
 held to one thread. ``numpy_ms`` is
 one straightforward vectorised numpy all-pairs Coulomb force evaluation over the scene's
 charged nodes, the yardstick of the performance targets (whole run < numpy_ms x Newton
@@ -57,7 +57,7 @@ SHOWN = COLUMNS[:16] + ["repeats", "wall_s_max", "wide_vectors"]
 
 
 def scene_case(name: str, t_end: float, extra: list[str]):
-    from gossamer.case import load_case
+    from gossamer.core.case import load_case
 
     if name in SCENES:
         file, overrides = SCENES[name]
@@ -108,10 +108,10 @@ NUMPY_UP_TO = 10_001  # charged nodes for which the numpy yardstick is measured 
 def scene_simulation(name: str, extra: list[str], t_end: float = 1.0, manager=None):
     """A Simulation of benchmark scene ``name`` with ``--set`` overrides ``extra``: PETSc started, no output.
 
-    The Simulation chooses the vector width by the scene (``gossamer.vector_width``).
+    The Simulation chooses the vector width by the scene (``gossamer.core.vector_width``).
     """
-    from gossamer.simulation import Simulation
-    from gossamer.solver import init_petsc
+    from gossamer.drivers.simulation import Simulation
+    from gossamer.solve.newton import init_petsc
 
     init_petsc([])
     return Simulation(scene_case(name, t_end, extra), None, manager=manager, echo=False)
@@ -123,7 +123,7 @@ def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = 
     With ``budget`` (wall s) the scene stops after the first step past it, and
     the row holds what was done up to there (status 'budget', t_end reached).
     """
-    from gossamer.plugins import plugin_manager
+    from gossamer.core.registry import plugin_manager
 
     manager = plugin_manager()
     if budget:

@@ -10,7 +10,7 @@ M_J = sum_k q_k d_k at its centre c_J (charge-weighted, |q|), where
 otherwise:
     (dF d)_i ~ k_e q_i [ sum_far T(x_i - c_J) (Q_J d_i - M_J)
                          + sum_near sum_k q_k T(x_i - x_k) (d_i - d_k) ],
-T(r) = I/|r|^3 - 3 r r^T/|r|^5 (``gossamer_plugins.coulomb_kernels``); with
+T(r) = I/|r|^3 - 3 r r^T/|r|^5 (``gossamer_plugins.coulomb.direct``); with
 ``dipole`` the first-order term of the cluster's moments too. Printed per
 state, direction (random, or smooth along the nodes), s, theta: the error
 relative to the far pairs' exact action, the time of one action (double
@@ -157,7 +157,8 @@ def main(argv=None) -> int:
     if len(argv) < 2:
         raise SystemExit(__doc__)
     from benchmarks.hard_steps import build, coulomb_term
-    from gossamer_plugins.coulomb_kernels import all_pairs_action, pair_action
+    from gossamer_plugins.coulomb.direct import all_pairs_action
+    from gossamer_plugins.coulomb.near import pair_action
 
     sim = build(argv[0], [])
     term = coulomb_term(sim)

@@ -45,7 +45,7 @@ def ring_pieces(assembler, values: np.ndarray, q: np.ndarray, repeats: int) -> N
     """The ring preconditioner at q: build and solve times, and the memory numpy allocates for it (tracemalloc)."""
     import tracemalloc
 
-    from gossamer.ring import RingPreconditioner
+    from gossamer.solve.ring import RingPreconditioner
 
     tracemalloc.start()
     ring = RingPreconditioner(assembler)
@@ -78,8 +78,6 @@ def main(argv=None) -> int:
           f"{time.perf_counter() - t0:.2f} s ({taken}); peak {peak_mb():.0f} MB")
     integ = sim.integrator
     step = integ.context(integ.dt)
-    for term in sim.terms:
-        term.begin_step(integ.q, step)
     q = integ.q.copy()
     for term in sim.terms:
         print(f"  {term.name:20s} {best_ms(lambda: term.evaluate(q, step, jacobian=True), args.repeats):9.2f} ms")

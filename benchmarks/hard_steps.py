@@ -23,7 +23,7 @@ solver's rtol and restart) on several preconditioners: the lean LU, the lean
 LU plus every pair between threads among the first K layers (the spider's
 crowded neighbourhood), with ``--full`` the solver's full LU and with
 ``--same-layer`` the lean LU plus every pair between threads at the same
-height, and with ``--ring`` the ring preconditioner (``gossamer.ring``). It prints the fastest node's move in dt, each Newton iteration's
+height, and with ``--ring`` the ring preconditioner (``gossamer.solve.ring``). It prints the fastest node's move in dt, each Newton iteration's
 largest residual entries, the iterations and the true relative residual
 each preconditioner needed, and, with ``--modes``, the largest eigenvalues of J P^-1 - 1 (Arnoldi). The Newton
 update taken is the lean one's. ``eliminate`` takes such a step by Newton
@@ -128,8 +128,8 @@ def spider_block(sim, q: np.ndarray, layers: int) -> sp.csr_matrix:
 
     Less the pairs the lean LU holds already (Coulomb's ``spider_layers``).
     """
-    from gossamer_plugins.coulomb import along_threads
-    from gossamer_plugins.coulomb_kernels import in_spider_crowd
+    from gossamer_plugins.coulomb.near import along_threads
+    from gossamer_plugins.coulomb.near import in_spider_crowd
 
     scene = sim.scene
     node = np.arange(1, scene.n_nodes)
@@ -152,7 +152,7 @@ def same_layer_block(sim, q: np.ndarray) -> sp.csr_matrix:
 
 def pairs_block(sim, q: np.ndarray, a: np.ndarray, b: np.ndarray) -> sp.csr_matrix:
     """Scaled exact Coulomb Jacobian (free DOFs) of the node pairs (a, b), as the assembler scales its rows."""
-    from gossamer_plugins.coulomb_kernels import pair_forces
+    from gossamer_plugins.coulomb.near import pair_forces
 
     scene, assembler, coulomb = sim.scene, sim.assembler, coulomb_term(sim)
     nodes, local = np.unique(np.concatenate([a, b]), return_inverse=True)
@@ -209,14 +209,12 @@ def newton_operator(assembler, J, q: np.ndarray, step, rtol: float) -> sla.Linea
 def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newton=3, modes=False,
                  max_it=1000, echo=print, same_layer=False, restart=None, ring=False) -> list[dict]:
     """Newton systems of one step of ``dt`` from ``state``: per iteration the residual and each preconditioner's GMRES."""
-    from gossamer.force_term import StepContext
-    from gossamer.stepping import predicted_state
+    from gossamer.core.force_term import StepContext
+    from gossamer.solve.stepping import predicted_state
 
     scene, assembler, solver = sim.scene, sim.assembler, sim.solver
     q_old, v_old = state["q"], state["v"]
     step = StepContext(t_old=float(state["t"]), dt=dt, q_old=q_old, v_old=v_old)
-    for term in sim.terms:
-        term.begin_step(q_old, step)
     q = predicted_state(scene, q_old, v_old, dt, sim.case["solver"]["predictor"])
     rtol, _, _, _ = solver.snes.getKSP().getTolerances()
     restart = restart or int(solver.options.get("ksp_gmres_restart", 100))
@@ -268,7 +266,7 @@ def step_systems(sim, state: dict, dt: float, spider_layers=(), full=False, newt
 
 def ring_preconditioner(sim):
     """The simulation's ring preconditioner, made once."""
-    from gossamer.ring import RingPreconditioner
+    from gossamer.solve.ring import RingPreconditioner
 
     if getattr(sim, "_ring", None) is None:
         sim._ring = RingPreconditioner(sim.assembler)
@@ -277,7 +275,7 @@ def ring_preconditioner(sim):
 
 def crowd_unknowns(scene, assembler, layers: int) -> np.ndarray:
     """Free indices of the spider's crowd: the spider, the first ``layers`` nodes of every thread, their edges' twists."""
-    from gossamer_plugins.coulomb import along_threads
+    from gossamer_plugins.coulomb.near import along_threads
 
     node = np.arange(scene.n_nodes)
     crowd = node[along_threads(scene, node) < layers]
@@ -325,13 +323,11 @@ def eliminate_step(sim, state: dict, dt: float, layers: int, local: int = 8, new
     tell. Per Newton iteration: the largest residual of the crowd and of
     the rest, and the local iterations taken; and the last iterate (full DOFs).
     """
-    from gossamer.force_term import StepContext
-    from gossamer.stepping import predicted_state
+    from gossamer.core.force_term import StepContext
+    from gossamer.solve.stepping import predicted_state
 
     scene, assembler, solver = sim.scene, sim.assembler, sim.solver
     step = StepContext(t_old=float(state["t"]), dt=dt, q_old=state["q"], v_old=state["v"])
-    for term in sim.terms:
-        term.begin_step(state["q"], step)
     q = predicted_state(scene, state["q"], state["v"], dt, sim.case["solver"]["predictor"])
     crowd = crowd_unknowns(scene, assembler, layers)
     rest = np.setdiff1d(np.arange(assembler.n_free), crowd)
@@ -378,7 +374,7 @@ def march_eliminating(sim, state: dict, budget: float, layers: int, damped: bool
     Returns the t reached, the state, and the steps, rejected tries and Newton, local and GMRES
     iterations (rejected tries included)."""
     from gossamer import RunFailure
-    from gossamer.force_term import StepContext
+    from gossamer.core.force_term import StepContext
 
     t, q, v, dt = float(state["t"]), state["q"].copy(), state["v"].copy(), 1.5e-5
     done = {"steps": 0, "rejected": 0, "newton": 0, "local": 0, "gmres": 0}

@@ -6,7 +6,7 @@ Random positions in a 0.5 m box, uniform charges; the action is applied to a
 random displacement. Prints n, the forces' and the action's ms per call and
 ns per pair (n (n - 1) / 2 pairs); the action both in double and in single precision.
 With GOSSAMER_VECTOR_WIDTH=512 in the environment the kernels compile for
-512-bit vectors (gossamer.vector_width) and the forces refine the inverse
+512-bit vectors (gossamer.core.vector_width) and the forces refine the inverse
 distance from single precision's estimate, as the Coulomb term then does.
 """
 
@@ -35,8 +35,8 @@ def best_seconds(function, args, repeats: int, rounds: int = 5) -> float:
 
 
 def main(argv=None) -> int:
-    from gossamer.vector_width import wide_vectors
-    from gossamer_plugins.coulomb_kernels import all_pairs_action, all_pairs_forces
+    from gossamer.core.vector_width import wide_vectors
+    from gossamer_plugins.coulomb.direct import all_pairs_action, all_pairs_forces
 
     sizes = [int(a) for a in (argv if argv is not None else sys.argv[1:])] or [800, 3200, 10000]
     rng = np.random.default_rng(0)

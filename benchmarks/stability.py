@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/stability.py --out runs/stability [--only NAME,...] [--timeout 300]
                                              [--doc docs/stability.md]
 
-Each case is ``gossamer run BASE --set ...`` in its own process (``python -m gossamer.cli``) with a
+Each case is ``gossamer run BASE --set ...`` in its own process (``python -m gossamer.apps.cli``) with a
 wall-time limit, so a slow or stuck case cannot hold the matrix up: it is reported as a timeout.
 After the run the script reads ``summary.json``, ``case.toml`` and the final state in
 ``checkpoint.npz`` (written at the end of every run) and applies
@@ -129,7 +129,7 @@ CASES = [
 # ---------------------------------------------------------------------------- physical checks
 def lift_weight_drag(data):
     """(net far-field force Q E0 - M g, total mass M, vertical-thread drag coefficient c)."""
-    from gossamer.sweep import far_field
+    from gossamer.apps.sweep.plan import far_field
 
     th, sp = data["threads"], data["spider"]
     E0 = far_field(data) or 0.0
@@ -142,7 +142,7 @@ def lift_weight_drag(data):
 
 
 def check_closed_form(s, data, sign=0):
-    from gossamer.convergence import closed_form
+    from gossamer.apps.convergence import closed_form
 
     form = closed_form(data)
     v = s["final_velocity"][2]
@@ -200,7 +200,7 @@ def run_case(case: Case, out: Path, timeout: float) -> dict:
     directory = out / "runs" / case.name.replace(" ", "_").replace("/", "_")
     if directory.exists():
         shutil.rmtree(directory)
-    args = [sys.executable, "-m", "gossamer.cli", "run", str(ROOT / case.base), "--out", str(directory), "--quiet",
+    args = [sys.executable, "-m", "gossamer.apps.cli", "run", str(ROOT / case.base), "--out", str(directory), "--quiet",
             "--set", "output.vtk=false", "--set", "output.progress=0"]
     for assignment in case.overrides:
         args += ["--set", assignment]

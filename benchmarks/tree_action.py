@@ -34,9 +34,9 @@ def main(argv=None) -> int:
 
     from benchmarks.cluster_action import best_s
     from benchmarks.hard_steps import build, coulomb_term
-    from gossamer_plugins.coulomb import single_precision_action
-    from gossamer_plugins.coulomb_kernels import all_pairs_action
-    from gossamer_plugins.coulomb_tree import TreeLinearisation
+    from gossamer_plugins.coulomb.direct import single_precision_action
+    from gossamer_plugins.coulomb.direct import all_pairs_action
+    from gossamer_plugins.coulomb.tree import TreeLinearisation
 
     sim = build(args.scene, [])
     term = coulomb_term(sim)

@@ -4,7 +4,7 @@ The public API, everything a plugin author or a script touches (reference:
 docs/writing-plugins.md). Names listed here keep their meaning between
 releases; the rest of the package is internal.
 
-Hooks (``gossamer.hookspecs`` holds the specifications, their docstrings are
+Hooks (``gossamer.core.hookspecs`` holds the specifications, their docstrings are
 the reference manual, ``gossamer plugins --verbose`` prints them):
 
 - ``hookimpl``: marks a plugin's hook implementations
@@ -16,6 +16,7 @@ the reference manual, ``gossamer plugins --verbose`` prints them):
 Contracts:
 
 - ``ForceTerm``: base class of force terms (stencils, forces, exact Jacobians);
+- ``MatrixFreeTerm``: opt-in base of terms that apply part of their Jacobian as an action (Newton-Krylov);
 - ``StepContext``: what a term may read about the step (``q_old``, ``v_old``, ``dt``, times);
 - ``FieldModel``: base class of electric-field models E(z), dE/dz;
 - ``Key`` and its checks ``positive``, ``non_negative``, ``at_least``,
@@ -40,25 +41,25 @@ Taylor-rate check on straight, bent and twisted states), ``fd_check``,
 ``scene_for``, ``term_force``.
 """
 
-from .vector_width import prefer_wide_vectors
+from .core.vector_width import prefer_wide_vectors
 
 prefer_wide_vectors()  # before any compiled kernel: numba reads it when it first compiles
 
-from .case import Case, Key, at_least, case_from_dict, in_range, load_case, non_negative, positive
-from .errors import CaseError, GossamerError, PluginError, RunFailure
-from .force_term import FieldModel, ForceTerm, StepContext
-from .hookspecs import hookimpl
-from .plugins import Registry, build_registry, plugin_manager
-from .scene import Scene, build_scene
+from .core.case import Case, Key, at_least, case_from_dict, in_range, load_case, non_negative, positive
+from .core.errors import CaseError, GossamerError, PluginError, RunFailure
+from .core.force_term import FieldModel, ForceTerm, MatrixFreeTerm, StepContext
+from .core.hookspecs import hookimpl
+from .core.registry import Registry, build_registry, plugin_manager
+from .core.scene import Scene, build_scene
 
 __all__ = [
-    "Case", "CaseError", "FieldModel", "ForceTerm", "GossamerError", "Key", "PluginError", "Registry",
+    "Case", "CaseError", "FieldModel", "ForceTerm", "GossamerError", "Key", "MatrixFreeTerm", "PluginError", "Registry",
     "RunFailure", "Scene", "Simulation", "StepContext", "StepEvent", "at_least", "build_registry",
     "build_scene", "case_from_dict", "hookimpl", "in_range", "load_case", "non_negative",
     "plugin_manager", "positive", "run_case", "testing",
 ]
 
-_LAZY = {"Simulation": "simulation", "run_case": "simulation", "StepEvent": "simulation"}
+_LAZY = {"Simulation": "drivers.simulation", "run_case": "drivers.simulation", "StepEvent": "drivers.simulation"}
 
 
 def __getattr__(name):

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .case import Case, case_from_dict
-from .force_term import ForceTerm, StepContext
+from gossamer.core.case import Case, case_from_dict
+from gossamer.core.force_term import ForceTerm, StepContext, matrix_free
 
 
 def perturbed_states(scene, kind: str, seed: int = 0) -> np.ndarray:
@@ -73,9 +73,9 @@ def scene_for(case: dict | Case | None = None, manager=None):
     ``manager`` is a plugin manager (default: the installed plugins); it
     supplies the field models that ``[field] model`` may name.
     """
-    from .plugins import build_registry, plugin_manager
-    from .scene import build_scene
-    from .simulation import build_field
+    from gossamer.core.registry import build_registry, plugin_manager
+    from gossamer.core.scene import build_scene
+    from gossamer.drivers.simulation import build_field
 
     case = case if isinstance(case, Case) else case_from_dict(case or {})
     registry = build_registry(manager or plugin_manager())
@@ -111,11 +111,20 @@ def step_context(scene, q, dt=1e-3, seed=1) -> StepContext:
 
 @dataclass
 class BlockReport:
+    """One stencil block's Jacobian check along one random direction d.
+
+    ``term``, ``block``: the term's name and the block's index in ``stencils()``;
+    ``fd_error``: |J d - (F(q + h d) - F(q - h d))/(2h)| over ``scale`` (relative);
+    ``taylor_rate``: slope of log |F(q + s d) - F(q) - s J d| against log s
+    (2 for an exact Jacobian, 1 for a wrong one; inf where the remainder is round-off, a force linear in q);
+    ``scale``: the norm of the finite-difference directional derivative (N per unit of d).
+    """
+
     term: str
     block: int
-    fd_error: float        # relative error of J d against the central difference
-    taylor_rate: float     # slope of log |F(q+hd) - F(q) - h J d| against log h
-    scale: float           # norm of the directional derivative
+    fd_error: float
+    taylor_rate: float
+    scale: float
 
 
 def direction(scene, rng) -> np.ndarray:
@@ -135,7 +144,7 @@ def check_contract(term: ForceTerm, q, step) -> None:
     Raises the assembler's own :class:`~gossamer.PluginError` (stencils, shapes)
     or :class:`~gossamer.RunFailure` (non-finite values), which name the term and the fix.
     """
-    from .assembler import Assembler
+    from gossamer.solve.assembler import Assembler
 
     assembler = Assembler(term.scene, [term])          # checks the stencils
     for _, force, jac in assembler.evaluate_terms(q, step, jacobian=True):    # checks the shapes
@@ -146,7 +155,6 @@ def check_contract(term: ForceTerm, q, step) -> None:
 def check_blocks(term: ForceTerm, q, step, seed=2, h=1e-6, steps=(1e-3, 5e-4, 2.5e-4, 1.25e-4)):
     """One BlockReport per stencil block of ``term`` at state ``q``."""
     term.accept_step(q, step)
-    term.begin_step(step.q_old, step)
     check_contract(term, q, step)
     rng = np.random.default_rng(seed)
     d = direction(term.scene, rng)
@@ -155,7 +163,7 @@ def check_blocks(term: ForceTerm, q, step, seed=2, h=1e-6, steps=(1e-3, 5e-4, 2.
     plus = term.evaluate(q + h * d, step, jacobian=False)
     minus = term.evaluate(q - h * d, step, jacobian=False)
     shifted = [term.evaluate(q + s * d, step, jacobian=False) for s in steps]
-    actions = term.jacobian_action(q, step, d) if term.has_action else [None] * len(stencils)
+    actions = term.jacobian_action(q, step, d) if matrix_free(term) else [None] * len(stencils)
     reports = []
     for b, idx in enumerate(stencils):
         F, J = base[b]
@@ -277,7 +285,6 @@ def jacobian_report(term: ForceTerm, q, step, h: float = 1e-6, worst: int = 5) -
     e.g. ``dF[x3.z]/d[x4.x]: analytic 1.2e-06, finite difference 1.5e-06``.
     """
     term.accept_step(q, step)
-    term.begin_step(step.q_old, step)
     _, jac = term_force(term, q, step, jacobian=True)
     scene = term.scene
     scale = np.where(scene.position_dof, scene.reference_length / scene.nodes_per_thread, 0.1)

@@ -16,6 +16,8 @@ class ElectrostaticLift(ForceTerm):
     name = "electrostatic_lift"
     description = "electrostatic lift q E(z) e_z on charged nodes (spider included)"
     order = 41
+    # E(z) depends on height; the terminal solve replaces the field by its uniform far field.
+    translation_invariant = True
 
     @classmethod
     def left_out(cls, scene):

@@ -9,7 +9,7 @@ vectorised over z (m) and the far field E0 used by the normalised quantities.
 import numpy as np
 
 from gossamer import FieldModel, Key, hookimpl
-from gossamer.case import positive
+from gossamer.core.case import positive
 
 
 class UniformField(FieldModel):

@@ -12,6 +12,7 @@ class Gravity(ForceTerm):
     description = "weight of spider and thread nodes, -m g e_z"
     has_jacobian = False
     order = 0
+    translation_invariant = True
 
     @classmethod
     def left_out(cls, scene):

@@ -16,6 +16,7 @@ class StokesDrag(ForceTerm):
     name = "stokes_drag"
     description = "Stokes drag on the spherical spider body, -6 pi mu r_s (v - u_air)"
     order = 31
+    translation_invariant = True
 
     @classmethod
     def left_out(cls, scene):

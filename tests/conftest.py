@@ -12,7 +12,7 @@ os.environ.setdefault("GOSSAMER_VECTOR_WIDTH", "256")
 
 import pytest  # noqa: E402
 
-from gossamer.plugins import build_registry, plugin_manager  # noqa: E402
+from gossamer.core.registry import build_registry, plugin_manager  # noqa: E402
 
 
 @pytest.fixture(scope="session")

@@ -10,7 +10,7 @@ last one of 40.
 import numpy as np
 import pytest
 
-from gossamer_plugins.coulomb_kernels import TILE_MAX, TILE_MIN, all_pairs_action, all_pairs_forces, tile_size
+from gossamer_plugins.coulomb.direct import TILE_MAX, TILE_MIN, all_pairs_action, all_pairs_forces, tile_size
 
 K_E = 8.9875517923e9
 TILE = TILE_MIN

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from gossamer import case_from_dict
-from gossamer.simulation import Simulation
+from gossamer.drivers.simulation import Simulation
 from gossamer.testing import perturbed_states, step_context
 
 

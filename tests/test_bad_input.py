@@ -2,7 +2,7 @@
 refused with one CaseError naming the key and the fix; sweep files likewise; a plugin that
 fails to import stops the command line with one message, writing nothing.
 
-The strategies build cases from the schema itself (gossamer.case.SCHEMA), so a key added to
+The strategies build cases from the schema itself (gossamer.core.case.SCHEMA), so a key added to
 the schema is covered without touching this file.
 """
 
@@ -22,9 +22,9 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from gossamer.case import SCHEMA, case_from_dict, load_case, validate
-from gossamer.errors import CaseError
-from gossamer.sweep import load_sweep
+from gossamer.core.case import SCHEMA, case_from_dict, load_case, validate
+from gossamer.core.errors import CaseError
+from gossamer.apps.sweep import load_sweep
 
 # Derandomised: CI sees the same examples as every other run; filtering valid cases is expected.
 PROFILE = settings(max_examples=25, deadline=None, database=None, derandomize=True,
@@ -381,7 +381,7 @@ def test_a_plugin_that_fails_to_import_stops_the_run_with_one_message(tmp_path, 
     case.write_text(CASE)
     out = tmp_path / "never"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
-    result = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "--out", str(out)],
+    result = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "run", str(case), "--out", str(out)],
                             capture_output=True, text=True, timeout=120, env=env)
     assert result.returncode == 2, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.strip()]

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.__main__ import COLUMNS, fastest_of, fitted_exponent, numpy_all_pairs, plot_scaling, write_csv
-from gossamer_plugins.coulomb_kernels import far_forces
+from reference.coulomb import far_forces
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -4,8 +4,8 @@ import tomllib
 
 import pytest
 
-from gossamer.case import SCHEMA, apply_override, case_from_dict, load_case, validate
-from gossamer.errors import CaseError
+from gossamer.core.case import SCHEMA, apply_override, case_from_dict, load_case, validate
+from gossamer.core.errors import CaseError
 
 
 def assert_refused(raw, *fragments):
@@ -98,7 +98,7 @@ def test_every_schema_key_has_unit_doc_and_a_valid_default():
 def test_docs_case_reference_is_generated_from_the_code():
     from pathlib import Path
 
-    from gossamer.reference import case_reference
+    from gossamer.apps.reference import case_reference
 
     docs = Path(__file__).parent.parent / "docs" / "cases.md"
-    assert docs.read_text() == case_reference(), "regenerate: python -m gossamer.reference > docs/cases.md"
+    assert docs.read_text() == case_reference(), "regenerate: python -m gossamer.apps.reference > docs/cases.md"

@@ -12,7 +12,7 @@ import pytest
 from gossamer.io.vtk import read_collection, read_frame
 from tiny import tiny_case
 
-GOSSAMER = [sys.executable, "-m", "gossamer.cli"]
+GOSSAMER = [sys.executable, "-m", "gossamer.apps.cli"]
 
 SMALL = tiny_case()
 

@@ -4,7 +4,7 @@ dipole terms raise its order by one."""
 import numpy as np
 
 from benchmarks.cluster_action import cluster_action, clusters_of, geometry
-from gossamer_plugins.coulomb_kernels import all_pairs_action
+from gossamer_plugins.coulomb.direct import all_pairs_action
 
 K_E = 8.9875517923e9
 

@@ -1,7 +1,7 @@
-"""The compiled kernels (gossamer_plugins.der_compiled) against the vectorised numpy reference.
+"""The compiled kernels (gossamer_plugins.rod.kernels, gossamer_plugins.rft.kernels) against numpy oracles.
 
-The plugins evaluate through the compiled kernels; the numpy forms stay as
-``evaluate_reference`` / ``frames_reference`` and in ``der_kernels``. Both
+The plugins evaluate through the compiled kernels; the vectorised numpy forms
+are the oracles in tests/reference/ (der, rod, rft). Both
 compute the same closed forms in a different order of floating-point
 operations, so they must agree to round-off: each block's forces and
 Jacobians within 1e-12 of the block's largest entry (a few hundred eps of
@@ -18,11 +18,14 @@ import numpy as np
 import pytest
 
 from gossamer.testing import random_state, scene_for, step_context
-from gossamer_plugins import der_compiled as dc
-from gossamer_plugins import der_kernels as dk
-from gossamer_plugins import elastic_rod
-from gossamer_plugins.elastic_rod import ElasticRod, initial_frames, initial_frames_reference
-from gossamer_plugins.rft_drag import RFTDrag
+from gossamer_plugins.rft import kernels as rk
+from gossamer_plugins.rft.term import RFTDrag
+from gossamer_plugins.rod import kernels as dc
+from gossamer_plugins.rod.term import ElasticRod, initial_frames
+from reference import der as dk
+from reference import rft as rft_reference
+from reference import rod as rod_reference
+from reference.rod import initial_frames_reference
 
 RTOL = 1e-12
 STATES = ("straight", "bent", "twisted")
@@ -67,9 +70,9 @@ def test_elastic_rod_matches_numpy_reference(key, state, carried):
         step = step_context(scene, q, seed=seed + 5)
         term.accept_step(step.q_old if carried else q, step)
         for jacobian in (True, False):
-            assert_blocks_close(term.evaluate(q, step, jacobian), term.evaluate_reference(q, step, jacobian),
+            assert_blocks_close(term.evaluate(q, step, jacobian), rod_reference.evaluate_reference(term, q, step, jacobian),
                                 f"{key} {state} seed {seed} jacobian={jacobian}")
-        for got, want, name in zip(term.frames(q), term.frames_reference(q), ("t", "a1", "m1", "m2", "ref_twist")):
+        for got, want, name in zip(term.frames(q), rod_reference.frames_reference(term, q), ("t", "a1", "m1", "m2", "ref_twist")):
             assert_close(got, want, f"frames {name}")
 
 
@@ -80,7 +83,7 @@ def test_elastic_rod_options_match_numpy_reference(config):
     q = random_state(scene, "twisted", seed=4)
     step = step_context(scene, q)
     term.accept_step(step.q_old, step)
-    assert_blocks_close(term.evaluate(q, step), term.evaluate_reference(q, step), str(config))
+    assert_blocks_close(term.evaluate(q, step), rod_reference.evaluate_reference(term, q, step), str(config))
 
 
 def test_reference_twist_unwrapping_matches():
@@ -93,10 +96,10 @@ def test_reference_twist_unwrapping_matches():
     rng = np.random.default_rng(7)
     n = term.ref_twist.size
     term.ref_twist = term.ref_twist + 2 * np.pi * rng.integers(-3, 4, n) + rng.uniform(-3, 3, n)
-    got, want = term.frames(q)[4], term.frames_reference(q)[4]
+    got, want = term.frames(q)[4], rod_reference.frames_reference(term, q)[4]
     assert_close(got, want, "reference twist")
     assert np.all(np.abs(got - term.ref_twist) <= np.pi + 1e-12)
-    assert_blocks_close(term.evaluate(q, step), term.evaluate_reference(q, step), "branches")
+    assert_blocks_close(term.evaluate(q, step), rod_reference.evaluate_reference(term, q, step), "branches")
 
 
 def test_steps_accepted_in_sequence_keep_the_same_state():
@@ -105,7 +108,7 @@ def test_steps_accepted_in_sequence_keep_the_same_state():
     for k in range(4):
         q = random_state(scene, "twisted", seed=10 + k)
         compiled.accept_step(q, None)
-        t, a1, _, _, ref = reference.frames_reference(q)
+        t, a1, _, _, ref = rod_reference.frames_reference(reference, q)
         reference.tangent, reference.a1, reference.ref_twist = t, a1, ref
         for name in ("tangent", "a1", "ref_twist"):
             assert_close(getattr(compiled, name), getattr(reference, name), f"step {k} {name}")
@@ -146,29 +149,12 @@ def test_rft_matches_numpy_reference(key, state, config):
         q = random_state(scene, state, seed=seed)
         step = step_context(scene, q, seed=seed + 5)
         for jacobian in (True, False):
-            assert_blocks_close(term.evaluate(q, step, jacobian), term.evaluate_reference(q, step, jacobian),
+            assert_blocks_close(term.evaluate(q, step, jacobian), rft_reference.evaluate_reference(term, q, step, jacobian),
                                 f"{key} {state} {config} seed {seed} jacobian={jacobian}")
 
 
-def test_plugins_evaluate_through_the_compiled_kernels(monkeypatch):
-    scene = scene_for(SCENES[(3, "tip")])
-    rod, rft = ElasticRod(scene, {}), RFTDrag(scene, {})
-    q = random_state(scene, "twisted", seed=1)
-    step = step_context(scene, q)
-
-    def refuse(*args, **kwargs):
-        raise AssertionError("the numpy reference kernel ran in evaluate")
-
-    for name in ("stretch", "bend", "twist", "transport_correction", "parallel_transport", "reference_twist"):
-        monkeypatch.setattr(elastic_rod.der, name, refuse)
-    monkeypatch.setattr(RFTDrag, "tangent", staticmethod(refuse))
-    rod.accept_step(step.q_old, step)
-    rod.evaluate(q, step)
-    rft.evaluate(q, step)
-
-
 def test_kernels_are_cached_on_disk():
-    for kernel in (dc.rod_frames, dc.stretch_forces, dc.bend_twist_forces, dc.rft_forces,
+    for kernel in (dc.rod_frames, dc.stretch_forces, dc.bend_twist_forces, rk.rft_forces,
                    dc.initial_directors, dc.transport):
         assert type(kernel._cache).__name__ != "NullCache", kernel
 
@@ -184,7 +170,7 @@ def test_coincident_nodes_give_non_finite_values_where_the_reference_does():
     x = scene.positions(q)
     x[4] = x[3]
     with np.errstate(all="ignore"):
-        reference = term.evaluate_reference(q, step)
+        reference = rod_reference.evaluate_reference(term, q, step)
     for (F, J), (Fr, Jr) in zip(term.evaluate(q, step), reference):
         np.testing.assert_array_equal(np.isfinite(F).all(axis=1), np.isfinite(Fr).all(axis=1))
         np.testing.assert_array_equal(np.isfinite(J).all(axis=(1, 2)), np.isfinite(Jr).all(axis=(1, 2)))

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from gossamer import ForceTerm
-from gossamer.plugins import build_registry
+from gossamer.core.registry import build_registry
 from gossamer.testing import check_term
 
 REGISTRY = build_registry()

@@ -1,4 +1,4 @@
-"""Error against run time (gossamer.convergence): orders, references, CSV, plot, refusals.
+"""Error against run time (gossamer.apps.convergence): orders, references, CSV, plot, refusals.
 
 The case is one short, stiff thread (5 nodes, Y = 2e12 Pa) in a uniform field: its
 spider relaxes in tau = m/c = 0.1 s, and every force stays along z, so the
@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from gossamer import case_from_dict
-from gossamer.convergence import (COLUMNS, STUDIES, Settings, Study, closed_form, material_points, observed_order,
+from gossamer.apps.convergence import (COLUMNS, STUDIES, Settings, Study, closed_form, material_points, observed_order,
                                   read_csv, rigid_trajectory, run_variant)
-from gossamer.errors import CaseError
+from gossamer.core.errors import CaseError
 
 TINY = {"spider": {"mass": 8.5e-8},
         "threads": {"count": 1, "nodes": 5, "length": 0.05, "youngs_modulus": 2e12},
@@ -168,7 +168,7 @@ def test_command_refuses_a_bad_case_or_study_and_writes_nothing(tmp_path):
     for args, fragment in [([str(bad)], "did you mean 'nodes'?"), ([str(good), "--study", "dtt"], "unknown study"),
                            ([str(good), "--set", "time.dt_max=-1"], "[time.dt_max]")]:
         out = tmp_path / "never"
-        result = subprocess.run([sys.executable, "-m", "gossamer.convergence", *args, "--out", str(out)],
+        result = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "convergence", *args, "--out", str(out)],
                                 capture_output=True, text=True, timeout=120)
         assert result.returncode == 2, result.stderr
         lines = [line for line in result.stderr.splitlines() if line.strip()]

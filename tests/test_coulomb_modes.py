@@ -16,10 +16,13 @@ import numpy as np
 import pytest
 
 from gossamer import RunFailure, StepContext, case_from_dict
-from gossamer.simulation import Simulation
+from gossamer.drivers.simulation import Simulation
 from gossamer.testing import check_term, perturbed_states, scene_for, step_context, term_force
-from gossamer_plugins.coulomb import Coulomb, along_threads, coulomb_nodes, near_pairs, neighbour_threads
-from gossamer_plugins.coulomb_kernels import all_pairs_forces, far_action, far_forces, is_near
+from gossamer_plugins.coulomb.term import Coulomb, coulomb_nodes
+from gossamer_plugins.coulomb.near import along_threads, near_pairs, neighbour_threads
+from gossamer_plugins.coulomb.direct import all_pairs_forces
+from reference.coulomb import far_action, far_forces
+from gossamer_plugins.coulomb.near import is_near
 
 SPLIT = {"jacobian": "matrix_free", "near_nodes": 1, "near_across": 0}
 

@@ -18,13 +18,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import gossamer_plugins.coulomb as coulomb
-import gossamer_plugins.coulomb_tree as coulomb_tree
+import gossamer_plugins.coulomb.term as coulomb
+import gossamer_plugins.coulomb.tree as coulomb_tree
 from gossamer import CaseError, case_from_dict
-from gossamer.simulation import Simulation
+from gossamer.drivers.simulation import Simulation
 from gossamer.testing import perturbed_states, scene_for, step_context
-from gossamer_plugins.coulomb import SINGLE_RTOL, TREE_RTOL, Coulomb
-from gossamer_plugins.coulomb_tree import TreeLinearisation, build_tree, dipole_moments, interaction_lists
+from gossamer_plugins.coulomb.term import SINGLE_RTOL, TREE_RTOL, Coulomb
+from gossamer_plugins.coulomb.tree import TreeLinearisation, build_tree, dipole_moments, interaction_lists
 from tests.test_single_precision import bundle, double_action, raw_case
 
 K_E = 8.9875517923e9

@@ -1,4 +1,4 @@
-"""Checks of the vectorised Discrete Elastic Rods kernels (gossamer_plugins.der_kernels).
+"""Checks of the vectorised Discrete Elastic Rods kernels (tests/reference/der.py, the oracle of the compiled kernels).
 
 Derivative checks differentiate the energy of a stencil whose reference frames
 follow the positions by time-parallel transport from a *base* configuration:
@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from gossamer_plugins import der_kernels as dk
+from reference import der as dk
 
 SEED = 20240613
 N_STENCILS = 8

@@ -13,8 +13,8 @@ from scipy.integrate import solve_bvp
 
 import loads
 from gossamer import case_from_dict
-from gossamer.plugins import plugin_manager
-from gossamer.simulation import Simulation
+from gossamer.core.registry import plugin_manager
+from gossamer.drivers.simulation import Simulation
 
 MANAGER = plugin_manager(extra_plugins=[loads])
 

@@ -29,7 +29,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "docs" / "examples" / "gossamer-updraft"
 CASE = EXAMPLE / "cases" / "thermal_hover.toml"
-GOSSAMER = [sys.executable, "-m", "gossamer.cli"]
+GOSSAMER = [sys.executable, "-m", "gossamer.apps.cli"]
 # A few steps of the example case on a coarse thread: enough to see which terms take part.
 SHORT = ["--set", "threads.nodes=6", "--set", "time.t_end=0.2", "--set", "output.vtk=false", "--quiet"]
 

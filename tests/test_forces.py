@@ -21,13 +21,13 @@ import numpy as np
 import pytest
 
 from gossamer import CaseError, RunFailure, StepContext, build_scene, case_from_dict
-from gossamer.plugins import build_registry
-from gossamer.simulation import build_field
+from gossamer.core.registry import build_registry
+from gossamer.drivers.simulation import build_field
 from gossamer.testing import check_term, direction, perturbed_states, step_context
-from gossamer_plugins.coulomb import Coulomb
+from gossamer_plugins.coulomb.term import Coulomb
 from gossamer_plugins.electrostatic_lift import ElectrostaticLift
 from gossamer_plugins.fields import GorhamField, MorleyField, UniformField
-from gossamer_plugins.rft_drag import RFTDrag
+from gossamer_plugins.rft.term import RFTDrag
 from gossamer_plugins.stokes_drag import StokesDrag
 
 K_E = 8.9875517923e9

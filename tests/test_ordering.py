@@ -4,8 +4,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from gossamer import case_from_dict
-from gossamer.simulation import Simulation
-from gossamer.solver import factor_flops
+from gossamer.drivers.simulation import Simulation
+from gossamer.solve.newton import factor_flops
 
 
 def test_factor_flops_of_closed_form_patterns():

@@ -58,7 +58,7 @@ def test_paraview_reads_the_series_and_draws_tubes(tmp_path):
     case = tmp_path / "tiny.toml"
     case.write_text(TINY)
     run = tmp_path / "run"
-    made = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "--out", str(run), "--quiet"],
+    made = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "run", str(case), "--out", str(run), "--quiet"],
                           capture_output=True, text=True, timeout=300)
     assert made.returncode == 0, made.stderr
 

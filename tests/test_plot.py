@@ -8,11 +8,11 @@ import sys
 
 import pytest
 
-from gossamer.case import case_from_dict, read_toml
-from gossamer.errors import CaseError
+from gossamer.core.case import case_from_dict, read_toml
+from gossamer.core.errors import CaseError
 from gossamer.io.results import ResultsTable, read_results
-from gossamer.plot import gorham_threshold, plot, terminal_velocity, v_bar
-from gossamer.sweep import run_sweep
+from gossamer.apps.plot import gorham_threshold, plot, terminal_velocity, v_bar
+from gossamer.apps.sweep import run_sweep
 from tiny import tiny_case
 
 TINY = tiny_case(count=1, dt_initial=1e-3, vtk=False)
@@ -97,7 +97,7 @@ def test_gorham_contour_finds_the_threshold_of_the_data(tmp_path):
 
 
 def test_trajectory_of_a_run_directory_is_its_history(tmp_path):
-    from gossamer.simulation import Simulation
+    from gossamer.drivers.simulation import Simulation
 
     raw = {"threads": {"count": 1, "nodes": 6, "length": 0.05}, "charge": {"total": 2e-9}, "air": {},
            "field": {"model": "morley"}, "time": {"t_end": 0.03, "dt_initial": 1e-3},
@@ -126,11 +126,11 @@ def test_trajectories_of_a_campaign_and_an_xy_figure(lift_campaign, tmp_path):
 
 
 def test_plot_command_and_its_refusals(lift_campaign, tmp_path):
-    result = subprocess.run([sys.executable, "-m", "gossamer.cli", "plot", str(lift_campaign), "--figure",
+    result = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "plot", str(lift_campaign), "--figure",
                              "viscous", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert (tmp_path / "viscous.png").exists() and (tmp_path / "viscous.csv").exists()
-    result = subprocess.run([sys.executable, "-m", "gossamer.cli", "plot", str(tmp_path / "nothing")],
+    result = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "plot", str(tmp_path / "nothing")],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 2 and "neither a results.csv" in result.stderr and "Fix:" in result.stderr
     with pytest.raises(CaseError, match="needs a campaign"):

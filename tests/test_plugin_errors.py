@@ -16,7 +16,7 @@ from importlib.metadata import EntryPoint
 import numpy as np
 import pytest
 
-import gossamer.plugins
+import gossamer.core.registry
 from gossamer import (CaseError, ForceTerm, Key, PluginError, RunFailure, Simulation, build_registry, build_scene,
                       case_from_dict, hookimpl, plugin_manager)
 from gossamer.testing import check_term
@@ -209,7 +209,7 @@ def test_non_finite_values_stop_the_run_naming_the_term_and_the_stencil(cls, wha
 # ---------------------------------------------------------------- registration and configuration
 def test_a_plugin_that_fails_to_import_is_named_with_the_fix(monkeypatch):
     broken = EntryPoint(name="broken_plugin", value="gossamer_no_such_module_xyz", group="gossamer")
-    monkeypatch.setattr(gossamer.plugins, "entry_points", lambda group: [broken])
+    monkeypatch.setattr(gossamer.core.registry, "entry_points", lambda group: [broken])
     with pytest.raises(PluginError, match=r"plugin 'broken_plugin' \(gossamer_no_such_module_xyz\) failed to "
                                           r"import: ModuleNotFoundError: .*Fix: reinstall or uninstall"):
         plugin_manager()

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 from gossamer import case_from_dict
-from gossamer.assembler import Assembler
-from gossamer.simulation import Simulation
+from gossamer.solve.assembler import Assembler
+from gossamer.drivers.simulation import Simulation
 from gossamer.testing import scene_for
-from gossamer_plugins.coulomb import Coulomb
-from gossamer_plugins.elastic_rod import ElasticRod
+from gossamer_plugins.coulomb.term import Coulomb
+from gossamer_plugins.rod.term import ElasticRod
 
 
 def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_free", fallback=True, max_cost=100.0):

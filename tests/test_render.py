@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from gossamer.case import case_from_dict
+from gossamer.core.case import case_from_dict
 from gossamer.io.vtk import SeriesWriter, frame_mesh, read_collection, read_frame
-from gossamer.render import (ANIMATION_SIZE, CONE_SIZE, MODEL_BOX, SNAPSHOT_SIZE, RenderError, find_ffmpeg,
+from gossamer.apps.render import (ANIMATION_SIZE, CONE_SIZE, MODEL_BOX, SNAPSHOT_SIZE, RenderError, find_ffmpeg,
                              length_text, nice, render_run, time_label)
-from gossamer.scene import build_scene
+from gossamer.core.scene import build_scene
 from tiny import tiny_case
 
 TINY = tiny_case(nodes=8, every=0.005)
@@ -26,7 +26,7 @@ TIP_TIMES = ("0.00202", "0.0222", "0.122", "0.422")  # the paper's tip-charge sn
 
 
 def gossamer(*args):
-    return subprocess.run([sys.executable, "-m", "gossamer.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "gossamer.apps.cli", *args], capture_output=True, text=True,
                           timeout=300, env={**os.environ, "PYVISTA_OFF_SCREEN": "true"})
 
 
@@ -206,7 +206,7 @@ def test_render_options_times_array_and_tube_scale(run_dir, tmp_path):
 def test_unknown_array_and_missing_series_are_refused(run_dir, tmp_path):
     with pytest.raises(RenderError, match="no point array 'stress'.*tension"):
         render_run(run_dir, tmp_path, times=[0.01], array="stress", animation=None, cone=False, echo=False)
-    from gossamer.cli import parser
+    from gossamer.apps.cli import parser
 
     args = parser().parse_args(["render", str(tmp_path)])
     with pytest.raises(RenderError, match="no VTK series"):

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from gossamer import case_from_dict, hookimpl
-from gossamer.errors import CaseError
-from gossamer.plugins import plugin_manager
-from gossamer.simulation import Simulation
+from gossamer.core.errors import CaseError
+from gossamer.core.registry import plugin_manager
+from gossamer.drivers.simulation import Simulation
 
 RAW = {"threads": {"count": 2, "nodes": 8, "length": 0.05},
        "charge": {"total": 1e-9, "distribution": "uniform"}, "air": {}, "field": {"model": "morley"},
@@ -82,16 +82,16 @@ def test_cli_run_killed_with_sigkill_resumes_to_the_same_result(tmp_path):
 
     case = tmp_path / "case.toml"
     case.write_text('[threads]\ncount = 2\nnodes = 10\nlength = 0.05\n[charge]\ntotal = 1e-9\n'
-                    'distribution = "uniform"\n[air]\n[field]\nmodel = "morley"\n[time]\nt_end = 0.8\n'
+                    'distribution = "uniform"\n[air]\n[field]\nmodel = "morley"\n[time]\nt_end = 3.0\n'
                     'dt_max = 1e-3\n[output]\nevery = 0.01\nvtk = false\n')
-    command = [sys.executable, "-m", "gossamer.cli", "run", str(case), "--quiet"]
+    command = [sys.executable, "-m", "gossamer.apps.cli", "run", str(case), "--quiet"]
     subprocess.run(command + ["--out", str(tmp_path / "ref")], check=True, capture_output=True, timeout=600)
     out = tmp_path / "cut"
     process = subprocess.Popen(command + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and not (out / "checkpoint.npz").exists():
         time.sleep(0.05)
-    time.sleep(0.5)
+    time.sleep(0.2)  # a few frames later (the whole run takes about 2 s here): killed mid-run
     process.send_signal(signal.SIGKILL)
     process.wait()
     assert not (out / "summary.json").exists(), "the run ended before it could be killed"

@@ -1,4 +1,4 @@
-"""The ring preconditioner (gossamer.ring): block-circulant over the threads, the spider by its Schur complement.
+"""The ring preconditioner (gossamer.solve.ring): block-circulant over the threads, the spider by its Schur complement.
 
 Closed forms: at the start state the threads are rotations of one another,
 so the Jacobian is exactly block-circulant in the thread frames and the ring
@@ -13,15 +13,15 @@ import numpy as np
 import pytest
 
 from gossamer import PluginError, case_from_dict
-from gossamer.assembler import Assembler
-from gossamer.ring import RingPreconditioner
-from gossamer.scene import thread_frames, thread_layout
-from gossamer.simulation import Simulation
-from gossamer.force_term import StepContext
+from gossamer.solve.assembler import Assembler
+from gossamer.solve.ring import RingPreconditioner
+from gossamer.core.scene import thread_frames, thread_layout
+from gossamer.drivers.simulation import Simulation
+from gossamer.core.force_term import StepContext
 from gossamer.testing import random_state, scene_for, step_context
-from gossamer_plugins.coulomb import Coulomb
-from gossamer_plugins.elastic_rod import ElasticRod
-from gossamer_plugins.rft_drag import RFTDrag
+from gossamer_plugins.coulomb.term import Coulomb
+from gossamer_plugins.rod.term import ElasticRod
+from gossamer_plugins.rft.term import RFTDrag
 
 
 def ring_scene(count, nodes=8, spacing=2e-3):
@@ -62,8 +62,6 @@ def test_ring_inverts_the_jacobian_of_the_symmetric_start(count):
     assembler = assembled(scene, near_across=1)
     q = scene.q0.copy()
     step = StepContext(t_old=0.0, dt=1e-5, q_old=q.copy(), v_old=np.zeros_like(q))
-    for term in assembler.terms:
-        term.begin_step(q, step)
     _, values = assembler.residual_and_jacobian(q, step)
     J = dense_jacobian(assembler, q, step, values)
     ring = RingPreconditioner(assembler, sample=2)
@@ -99,7 +97,7 @@ def test_ring_blocks_are_the_thread_average_of_the_rotated_jacobian():
             block = J[np.ix_(ring.thread_free[t], ring.thread_free[s])]
             expected[d] += rotation[t].T @ block @ rotation[s] / n_t
     blocks = np.zeros((n_t, m, m))
-    from gossamer.ring import average_coo
+    from gossamer.solve.ring import average_coo
     average_coo(*ring.coo_where, values[ring.between], ring.frames, 1.0 / n_t, blocks)
     row_scale = assembler.row_scale[assembler.free[ring.thread_free[0, : 3 * n_per]]]
     far = ring.terms[0].ring_rows(q, ring.frames, ring.relative, ring.row_thread)
@@ -190,7 +188,7 @@ def test_a_run_resumed_after_it_left_the_ring_stays_off_it(tmp_path):
     # The checkpoint carries the choice: resumed, the run is the uninterrupted one bit for bit (on the ring
     # again, its first solve would differ).
     from gossamer import hookimpl
-    from gossamer.plugins import plugin_manager
+    from gossamer.core.registry import plugin_manager
 
     class Killed(BaseException):
         pass

@@ -15,12 +15,13 @@ from __future__ import annotations
 import numpy as np
 
 from gossamer import case_from_dict
-from gossamer.assembler import Assembler
-from gossamer.simulation import Simulation
+from gossamer.solve.assembler import Assembler
+from gossamer.drivers.simulation import Simulation
 from gossamer.testing import perturbed_states, scene_for, step_context
-from gossamer_plugins.coulomb import SINGLE_RTOL, Coulomb, single_precision_action
-from gossamer_plugins.coulomb_kernels import all_pairs_action
-from gossamer_plugins.elastic_rod import ElasticRod
+from gossamer_plugins.coulomb.term import SINGLE_RTOL, Coulomb
+from gossamer_plugins.coulomb.direct import single_precision_action
+from gossamer_plugins.coulomb.direct import all_pairs_action
+from gossamer_plugins.rod.term import ElasticRod
 
 BOUND = 2e-6
 
@@ -78,24 +79,15 @@ def test_coulomb_term_picks_the_precision_by_rtol():
     assert np.abs(single - exact).max() <= BOUND * scale
 
 
-class LegacyCoulomb(Coulomb):
-    """A plugin whose jacobian_action predates the rtol argument."""
-
-    def jacobian_action(self, q, step, dq):
-        return super().jacobian_action(q, step, dq)
-
-
-def test_assembler_passes_rtol_only_to_terms_that_take_it():
+def test_the_assembler_passes_rtol_to_the_matrix_free_terms():
     scene = scene_for({"threads": {"count": 2, "nodes": 10, "length": 0.5},
                        "charge": {"total": 5e-9, "distribution": "uniform"}, "field": {"model": "uniform"}})
-    config = {"jacobian": "matrix_free"}
-    new, old = (Assembler(scene, [ElasticRod(scene), kind(scene, config)]) for kind in (Coulomb, LegacyCoulomb))
+    assembler = Assembler(scene, [ElasticRod(scene), Coulomb(scene, {"jacobian": "matrix_free"})])
     q = perturbed_states(scene, "bent", seed=2)
     step = step_context(scene, q)
-    du = np.random.default_rng(4).standard_normal(new.n_free)
-    double = new.jacobian_action(q, step, du)
-    np.testing.assert_array_equal(old.jacobian_action(q, step, du, rtol=1e-5), double)  # rtol not passed on
-    assert not np.array_equal(new.jacobian_action(q, step, du, rtol=1e-5), double)
+    du = np.random.default_rng(4).standard_normal(assembler.n_free)
+    double = assembler.jacobian_action(q, step, du)
+    assert not np.array_equal(assembler.jacobian_action(q, step, du, rtol=1e-5), double)  # single precision
 
 
 def raw_case(petsc=None):

@@ -4,8 +4,8 @@ import subprocess
 import sys
 
 from gossamer import case_from_dict
-from gossamer.simulation import Simulation
-from gossamer.solver import PREFIX, flatten_options, init_petsc
+from gossamer.drivers.simulation import Simulation
+from gossamer.solve.newton import PREFIX, flatten_options, init_petsc
 
 SMALL = {"threads": {"count": 1, "nodes": 4, "length": 0.02}, "air": {},
          "time": {"t_end": 0.01}, "output": {"progress": 0.0}}
@@ -21,7 +21,7 @@ def test_nested_tables_flatten_to_petsc_option_names():
 def test_options_petsc_refuses_are_a_case_error_naming_the_section():
     import pytest
 
-    from gossamer.errors import CaseError
+    from gossamer.core.errors import CaseError
 
     raw = {**SMALL, "solver": {"petsc": {"snes_monitor": "true"}}}
     with pytest.raises(CaseError, match=r"\[solver.petsc\] PETSc refused the solver options"):
@@ -48,12 +48,12 @@ def test_command_line_options_take_the_prefix_and_win(tmp_path):
     case = tmp_path / "c.toml"
     case.write_text('[threads]\ncount = 1\nnodes = 4\nlength = 0.02\n[air]\n[time]\nt_end = 0.002\n'
                     '[solver.petsc]\nsnes_converged_reason = false\n')
-    result = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "--out",
+    result = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "run", str(case), "--out",
                              str(tmp_path / "run"), "-gossamer_snes_converged_reason"],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "solve converged due to" in result.stdout
-    bad = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "-snes_monitor"],
+    bad = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "run", str(case), "-snes_monitor"],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "-gossamer_" in bad.stderr
 

@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from gossamer import case_from_dict
-from gossamer.errors import CaseError
-from gossamer.simulation import Simulation
+from gossamer.core.errors import CaseError
+from gossamer.drivers.simulation import Simulation
 
 MU, R_T, RHO, L_T, M_S, R_S, G, E0, Q = 18.37e-6, 300e-9, 1200.0, 0.05, 8.5e-8, 1e-3, 9.81, 1e4, 1.5e-10
 

@@ -8,10 +8,10 @@ import pytest
 
 import loads
 from gossamer import build_scene, case_from_dict
-from gossamer.plugins import plugin_manager
-from gossamer.simulation import Simulation
-from gossamer.solver import left_newton_basin
-from gossamer.stepping import NewtonController, PaperController, predicted_state
+from gossamer.core.registry import plugin_manager
+from gossamer.drivers.simulation import Simulation
+from gossamer.solve.newton import left_newton_basin
+from gossamer.solve.stepping import NewtonController, PaperController, predicted_state
 
 MANAGER = plugin_manager(extra_plugins=[loads])
 

@@ -1,4 +1,4 @@
-"""The substructured LU of the lean preconditioner (gossamer.substructure): threads as bands, the crowd dense.
+"""The substructured LU of the lean preconditioner (gossamer.solve.substructure): threads as bands, the crowd dense.
 
 It is a direct solver, so its solutions are checked against scipy's sparse
 LU of the same matrix to 1e-10 relative: both are exact to rounding, the
@@ -13,8 +13,8 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from gossamer import case_from_dict
-from gossamer.simulation import Simulation
-from gossamer.substructure import SubstructuredLU, thread_band_keys
+from gossamer.drivers.simulation import Simulation
+from gossamer.solve.substructure import SubstructuredLU, thread_band_keys
 
 
 def thread_matrix(n_threads=5, per_thread=12, crowd_per_thread=2, half=2, seed=0, deep=False):

@@ -11,13 +11,13 @@ import time
 
 import pytest
 
-from gossamer.case import case_id
-from gossamer.errors import CaseError
+from gossamer.core.case import case_id
+from gossamer.core.errors import CaseError
 from gossamer.io.results import ResultsTable, read_results
-from gossamer.sweep import list_cases, load_sweep, run_sweep
+from gossamer.apps.sweep import list_cases, load_sweep, run_sweep
 from tiny import tiny_case
 
-GOSSAMER = [sys.executable, "-m", "gossamer.cli"]
+GOSSAMER = [sys.executable, "-m", "gossamer.apps.cli"]
 MPIRUN = shutil.which("mpirun") or ("/usr/bin/mpirun" if os.path.exists("/usr/bin/mpirun") else None)
 
 TINY = tiny_case(dt_initial=1e-3, vtk=False)
@@ -46,7 +46,7 @@ def gossamer(*args, cwd=None, timeout=120):
 def mpirun(n, *args, timeout=120):
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1")
-    return subprocess.run([MPIRUN, "-n", str(n), sys.executable, "-m", "gossamer.cli", *args],
+    return subprocess.run([MPIRUN, "-n", str(n), sys.executable, "-m", "gossamer.apps.cli", *args],
                           capture_output=True, text=True, timeout=timeout, env=env)
 
 

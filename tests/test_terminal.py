@@ -1,4 +1,4 @@
-"""The direct terminal-state solve (time.mode = "terminal", gossamer.terminal; docs/terminal.md)."""
+"""The direct terminal-state solve (time.mode = "terminal", gossamer.drivers.terminal; docs/terminal.md)."""
 
 import json
 import subprocess
@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from gossamer import CaseError, ForceTerm, case_from_dict, hookimpl, load_case
-from gossamer.cli import main as cli_main
+from gossamer.apps.cli import main as cli_main
 from gossamer.io.vtk import read_collection
-from gossamer.plugins import plugin_manager
-from gossamer.simulation import Simulation
+from gossamer.core.registry import plugin_manager
+from gossamer.drivers.simulation import Simulation
 from tiny import tiny_case
 
 MU, R_T, RHO, L_T, M_S, R_S, Q_S, G = 18.37e-6, 300e-9, 1200.0, 0.5, 1e-6, 1e-3, 3e-12, 9.81
@@ -115,7 +115,7 @@ def test_a_sweep_runs_terminal_cases(tmp_path):
     sweep = tmp_path / "t.sweep.toml"
     sweep.write_text('[sweep]\nbase = "tiny.toml"\nmode = "product"\n[sweep.parameters]\n'
                      '"charge.total" = [2.0e-9, 4.0e-9]\n[sweep.set]\n"time.mode" = "terminal"\n')
-    done = subprocess.run([sys.executable, "-m", "gossamer.cli", "sweep", str(sweep), "--out",
+    done = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "sweep", str(sweep), "--out",
                            str(tmp_path / "out"), "--quiet"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     summaries = [json.loads(p.read_text()) for p in (tmp_path / "out" / "cases").glob("*/summary.json")]
@@ -222,7 +222,7 @@ def test_stability_check_sees_the_far_pairs_applied_matrix_free():
     """The slow modes about one terminal state, with Coulomb's Jacobian assembled (exact) and with
     its far pairs applied matrix-free, are the same eigenvalues (to the 1e-8 of GMRES and Arnoldi);
     with the far pairs left out (near) they move, so the comparison can fail."""
-    from gossamer.terminal import TerminalSolver
+    from gossamer.drivers.terminal import TerminalSolver
 
     def simulation(jacobian):
         raw = raw_case({"model": "uniform", "E0": 7.41e3}, 2.5e-9, "uniform", count=3, nodes=12,

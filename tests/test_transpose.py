@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 
 from gossamer import case_from_dict
-from gossamer.errors import PluginError
-from gossamer.force_term import StepContext
-from gossamer.simulation import Simulation
+from gossamer.core.errors import PluginError
+from gossamer.core.force_term import StepContext
+from gossamer.drivers.simulation import Simulation
 
 
 def raw_case(snes_type=None, t_end=2e-3):
@@ -53,7 +53,7 @@ def test_transpose_of_the_action_is_the_dense_transpose():
 
 
 def test_a_term_without_a_declared_symmetric_action_refuses_the_transpose(monkeypatch):
-    from gossamer_plugins.coulomb import Coulomb
+    from gossamer_plugins.coulomb.term import Coulomb
 
     monkeypatch.setattr(Coulomb, "action_symmetric", False)
     sim = Simulation(case_from_dict(raw_case()), echo=False)

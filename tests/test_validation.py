@@ -8,8 +8,8 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from gossamer import case_from_dict
-from gossamer.plugins import build_registry
-from gossamer.simulation import Simulation
+from gossamer.core.registry import build_registry
+from gossamer.drivers.simulation import Simulation
 
 MU, R_T, RHO, L_T, M_S, R_S, Q_S, G = 18.37e-6, 300e-9, 1200.0, 0.5, 1e-6, 1e-3, 3e-12, 9.81
 

@@ -1,4 +1,4 @@
-"""gossamer.vector_width: numba's CPU features for 512-bit vectors, where asked or where the case gains, unless
+"""gossamer.core.vector_width: numba's CPU features for 512-bit vectors, where asked or where the case gains, unless
 the user chose them."""
 
 import json
@@ -9,8 +9,9 @@ from pathlib import Path
 
 import pytest
 
-from gossamer import GossamerError, vector_width
-from gossamer.vector_width import WIDE_FROM, prefer_wide_vectors, settle_vector_width
+from gossamer import GossamerError
+from gossamer.core import vector_width
+from gossamer.core.vector_width import WIDE_FROM, prefer_wide_vectors, settle_vector_width
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -109,7 +110,7 @@ def test_an_unknown_width_is_refused_by_name():
 
 
 def test_once_numba_has_compiled_the_width_stays():
-    import plugins.coulomb_kernels  # noqa: F401  (njit functions: numba's CPU target is built)
+    import gossamer_plugins.coulomb.direct  # noqa: F401  (njit functions: numba's CPU target is built)
 
     assert vector_width.numba_target_built()
     environ = {}
@@ -120,12 +121,12 @@ def test_once_numba_has_compiled_the_width_stays():
 def test_numba_builds_its_target_with_the_first_compiled_function_not_before():
     """The internal state settle_vector_width reads: absent after importing gossamer and loading the plugins,
     present after an njit."""
-    script = ("import gossamer, gossamer.case, gossamer.scene, gossamer.sweep\n"
-              "from gossamer.plugins import build_registry\n"
-              "from gossamer.vector_width import numba_target_built\n"
+    script = ("import gossamer, gossamer.core.case, gossamer.core.scene, gossamer.apps.sweep\n"
+              "from gossamer.core.registry import build_registry\n"
+              "from gossamer.core.vector_width import numba_target_built\n"
               "build_registry()  # the built-in plugins, their kernels not yet imported\n"
               "before = numba_target_built()\n"
-              "import plugins.coulomb_kernels\n"
+              "import gossamer_plugins.coulomb.direct\n"
               "print(before, numba_target_built())\n")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
                           env={k: v for k, v in os.environ.items() if k != "GOSSAMER_VECTOR_WIDTH"})
@@ -139,7 +140,7 @@ def test_gossamer_run_settles_the_width_by_the_case(tmp_path, threads, wide):
     assert 2 * 100 + 1 < WIDE_FROM <= 10 * 100 + 1
     env = clean_environment()
     case = ROOT / "cases" / "paper" / "multi_thread_uniform.toml"
-    done = subprocess.run([sys.executable, "-m", "gossamer.cli", "run", str(case), "--out", str(tmp_path / "run"),
+    done = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "run", str(case), "--out", str(tmp_path / "run"),
                            "--set", f"threads.count={threads}", "--set", "time.t_end=1e-6",
                            "--set", "output.vtk=false"], capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 0, done.stderr
@@ -168,7 +169,7 @@ mode = "product"
 "output.vtk" = false
 ''')
     out = tmp_path / "campaign"
-    done = subprocess.run([sys.executable, "-m", "gossamer.cli", "sweep", str(sweep), "--out", str(out), "--quiet"],
+    done = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "sweep", str(sweep), "--out", str(out), "--quiet"],
                           capture_output=True, text=True, timeout=600, env=clean_environment())
     assert done.returncode == 0, done.stdout + done.stderr
     summaries = [json.loads(path.read_text()) for path in sorted(out.glob("cases/*/summary.json"))]
@@ -181,9 +182,9 @@ mode = "product"
 def test_a_script_s_first_simulation_settles_the_width(tmp_path, compile_first, wide):
     """Simulation settles the width by its scene unless something was compiled before it."""
     script = ("import sys\n"
-              "from gossamer.case import load_case\n"
-              "from gossamer.simulation import Simulation\n"
-              "from gossamer.vector_width import wide_vectors\n"
+              "from gossamer.core.case import load_case\n"
+              "from gossamer.drivers.simulation import Simulation\n"
+              "from gossamer.core.vector_width import wide_vectors\n"
               + ("import numba\nnumba.njit(lambda x: x)\n" if compile_first else "") +
               f"case = load_case({str(ROOT / 'cases' / 'paper' / 'multi_thread_uniform.toml')!r}, "
               "['threads.count=10', 'output.vtk=false'])\n"

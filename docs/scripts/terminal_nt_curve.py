@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from gossamer import load_case
-from gossamer.simulation import Simulation
+from gossamer.drivers.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[2]
 CSV = ROOT / "docs" / "results" / "terminal_nt.csv"

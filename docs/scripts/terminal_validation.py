@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from gossamer import hookimpl, load_case
-from gossamer.plugins import build_registry, plugin_manager
-from gossamer.simulation import Simulation
+from gossamer.core.registry import build_registry, plugin_manager
+from gossamer.drivers.simulation import Simulation
 
 ROOT = Path(__file__).resolve().parents[2]
 OUT = ROOT / "docs" / "results" / "terminal_validation.csv"

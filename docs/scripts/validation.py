@@ -12,7 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "tests"))
 from test_validation import (G, L_T, M_S, MU, Q_S, R_S, R_T, RHO, eta_parallel, rigid_thread,  # noqa: E402
                              run, single)
 
-from gossamer.plugins import build_registry  # noqa: E402
+from gossamer.core.registry import build_registry  # noqa: E402
 
 REGISTRY = build_registry()
 MORLEY = REGISTRY.fields["morley"]()

@@ -6,7 +6,7 @@ such thermals may be what lifts larger spiders, and that the cone of several
 threads catches more of them. The core's drag terms see one uniform air
 velocity, ``[air] velocity``. This term adds the height-dependent part.
 
-RFT drag (``gossamer_plugins.rft_drag``) and Stokes drag
+RFT drag (``gossamer_plugins.rft.term``) and Stokes drag
 (``gossamer_plugins.stokes_drag``) are linear in the air velocity, so the drag
 of air moving at u_air + u(z) e_z is the built-in drag at u_air plus
 
@@ -30,7 +30,7 @@ the built-in terms' job.
 import numpy as np
 
 from gossamer import ForceTerm, Key, hookimpl, positive
-from gossamer_plugins.rft_drag import RFTDrag
+from gossamer_plugins.rft.term import RFTDrag
 from gossamer_plugins.stokes_drag import StokesDrag
 
 E_Z = np.array([0.0, 0.0, 1.0])

@@ -1,0 +1,1 @@
+"""The applications: the command line, campaigns, convergence studies, plots, renders, generated references."""

@@ -1,0 +1,1 @@
+"""One run: the time march and the terminal-state solve."""

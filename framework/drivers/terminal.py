@@ -1,0 +1,471 @@
+"""Direct terminal-state solve: pseudo-transient continuation of backward Euler (docs/terminal.md).
+
+In the far field (E = E0, the field model's ``far_field()``) every force term
+is invariant under translation, and the terminal state is a rigid translation
+q(t) = q* + V t of the whole network at the spider's velocity V. That motion
+is a fixed point of the backward-Euler step (paper, Eq. 8) for *any* dt: with
+v_old = V and q_new - q_old = V dt the inertia M/dt^2 (q_new - q_old - dt v_old)
+vanishes and what remains is the steady balance
+
+    F(q*, v = V) = 0            (N; drag with v = (q_new - q_old)/dt = V)
+
+The solve marches backward-Euler steps from rest with the existing Newton
+solver, dt growing geometrically by switched evolution relaxation,
+
+    dt_{k+1} = dt_k * clip(max(r_{k-1}/r_k, g_k), 1/2, growth_max),  capped at dt_max (s)
+
+with r_k the scaled steady residual |F(q_k, v = V_k)|_inf / F_ref, g_k = 2 if
+Newton needed at most ``time.target_iterations`` iterations (else 1), and dt/4
+after a failed Newton solve. The first step is ``time.dt_initial``, as in a
+march: the first milliseconds (tips 100 um apart repel violently) must be
+followed closely, or the threads can fold into a hairpin, which is a steady
+state too (the model has no contact). Transients decay by about 1/(1 + lambda dt) per
+step, so once dt is far above the slowest relaxation time each step is
+nearly a Newton solve of the steady equations. After every accepted step the
+whole state is translated so that the spider is back at its start position
+(positions stay O(l_t), round-off stays bounded). Converged when
+
+    max_i |v_i - V - omega e_z x r_i| <= tol * s   and   |V_k - V_{k-1}| <= tol * s,
+    s = max(|V|, 1e-6 F_ref / (mu n_t l_t))      (m/s)
+
+with omega the best-fit spin about the vertical through the spider (a neutral
+mode along which large steps drift by round-off; r_i = x_i - x_0).
+
+(``terminal.tolerance``; the floor keeps a hovering spider, V ~ 0, reachable), or,
+where dt cannot grow far enough for that (Newton's tolerance leaves a velocity
+mismatch ~ 1/dt), when the steady residual is below 10 ``solver.ftol``, the
+mismatch below sqrt(tol) and the spider's velocity change below tol.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time as clock
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from gossamer.core.errors import CaseError, PluginError, RunFailure
+from gossamer.core.force_term import StepContext
+from gossamer.core.vector_width import wide_vectors
+
+ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
+# (or a tenth of the largest mismatch since it left: the unstable motion is over)
+EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved in <= time.target_iterations iterations
+MARCH = 'or run it in time with time.mode = "march"'
+
+
+def check_case(case) -> None:
+    """Refuse cases that have no terminal state (no lift, no drag) or cannot translate freely."""
+    src = case.source
+    if not case.has("field"):
+        raise CaseError(src, "field", 'time.mode = "terminal" needs an electric field: without [field] there is '
+                        "no lift and no terminal state", f"add a [field] section, {MARCH}")
+    if not case.has("charge") or (case["charge"]["total"] == 0.0 and case["spider"]["charge"] == 0.0):
+        raise CaseError(src, "charge", 'time.mode = "terminal" needs charge: without it the field lifts nothing '
+                        "and there is no terminal state", f"add a [charge] section with total != 0, {MARCH}")
+    if not case.has("air"):
+        raise CaseError(src, "air", 'time.mode = "terminal" needs air: without drag the spider never reaches a '
+                        "terminal velocity", f"add an [air] section, {MARCH}")
+    if case["constraints"]["fixed_nodes"]:
+        raise CaseError(src, "constraints.fixed_nodes", 'time.mode = "terminal" solves for a network that '
+                        "translates freely; held nodes have no terminal velocity", f"remove fixed_nodes, {MARCH}")
+
+
+def far_field_model(case, registry, model):
+    """A uniform field of the case's far-field strength E0 (V/m), replacing its field model."""
+    try:
+        E0 = float(model.far_field())
+    except NotImplementedError:
+        raise CaseError(case.source, "field.model", f"field model '{case['field']['model']}' defines no far "
+                        "field E0, which the terminal solve needs", f"implement far_field() in the model, {MARCH}") \
+            from None
+    if "uniform" not in registry.fields:
+        raise CaseError(case.source, "field.model", "the terminal solve needs the 'uniform' field model, which is "
+                        "not registered", "reinstall gossamer (the built-in plugins provide it)")
+    return registry.fields["uniform"]({"E0": E0}, case.source)
+
+
+def max_turning_angle(scene, q) -> float:
+    """Largest angle (deg) between consecutive edges of a thread: near 180 is a hairpin fold."""
+    x = scene.positions(q)
+    e = x[scene.edge_nodes[:, 1]] - x[scene.edge_nodes[:, 0]]
+    t = e / np.linalg.norm(e, axis=1, keepdims=True)
+    pair = scene.bend_edges
+    if not len(pair):
+        return 0.0
+    cos = np.einsum("ij,ij->i", t[pair[:, 0]], t[pair[:, 1]])
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max())
+
+
+FOLD_ANGLE = 90.0  # deg: a turn this sharp between two edges is a fold, not a smooth bend
+
+
+def check_terms(terms, case) -> None:
+    """Every active term must be translation invariant (the state is re-centred after each step)."""
+    for term in terms:
+        if not term.translation_invariant:
+            raise CaseError(case.source, f"plugins.{term.name}", f"force term '{term.name}' may depend on the "
+                            "absolute position, so the terminal state in the spider's frame is not defined for it",
+                            f"leave it out ([plugins] disable), set translation_invariant = True on its class if "
+                            f"its force does not depend on position, {MARCH}")
+
+
+@dataclass
+class TerminalResult:
+    """What the pseudo-transient solve did and where it stopped."""
+
+    converged: bool = False
+    message: str = ""
+    steps: int = 0                    # accepted pseudo-time steps
+    rejected_steps: int = 0
+    newton_iterations: int = 0        # accepted and rejected steps
+    linear_iterations: int = 0
+    preconditioner_fallbacks: int = 0  # solves finished on the full preconditioner
+    pseudo_time: float = 0.0          # s, sum of the accepted dt
+    dt_min_used: float = math.inf     # s
+    dt_max_used: float = 0.0          # s
+    largest_rejected_dt: float = 0.0  # s
+    last_residual: float = math.nan   # Newton's scaled residual of the last accepted step
+    velocity_mismatch: float = math.inf   # max_i |v_i - V| / s
+    velocity_change: float = math.inf     # |V_k - V_{k-1}| / s
+    steady_residual: float = math.inf     # |F(q, v = V)|_inf / F_ref
+    growth_rate: float | None = None      # 1/s, largest among the slow modes checked (0: stable)
+    stable: bool | None = None
+    escapes: int = 0                      # unstable states left along their unstable mode
+    velocity_scale: float = 0.0           # s (m/s)
+    rows: list = field(default_factory=list)
+
+    def summary(self, tolerance: float) -> dict:
+        return {"converged": self.converged, "tolerance": tolerance, "pseudo_time": self.pseudo_time,
+                "velocity_mismatch": self.velocity_mismatch, "velocity_change": self.velocity_change,
+                "steady_residual": self.steady_residual, "velocity_scale": self.velocity_scale,
+                "stable": self.stable, "growth_rate": self.growth_rate, "escapes": self.escapes}
+
+
+COLUMNS = ["step", "t", "dt", "vx", "vy", "vz", "velocity_mismatch", "velocity_change", "steady_residual",
+           "newton_its", "linear_its", "rejected"]
+
+
+class TerminalSolver:
+    """Pseudo-transient continuation of a Simulation's integrator to its terminal state."""
+
+    def __init__(self, simulation):
+        self.sim = simulation
+        self.scene, self.assembler, self.integ = simulation.scene, simulation.assembler, simulation.integrator
+        self.config = simulation.case["terminal"]
+        self.dt_min = simulation.case["time"]["dt_min"]
+        self.easy_iterations = simulation.case["time"]["target_iterations"]
+        self.ftol = simulation.case["solver"]["ftol"]
+        self.anchor = self.scene.q0[:3].copy()
+        case, th = simulation.case, simulation.case["threads"]
+        self.v_floor = 1e-6 * self.scene.reference_force / (case["air"]["viscosity"] * th["count"] * th["length"])
+
+    def recentre(self) -> None:
+        """Translate every node so that the spider is back at its start position."""
+        x = self.scene.positions(self.integ.q)  # a view: shifts q in place
+        x -= x[0] - self.anchor
+
+    def without_spin(self, dv: np.ndarray) -> np.ndarray:
+        """Node velocities relative to the spider's (n_nodes, 3; m/s) less their best-fit rigid
+        rotation omega e_z x r about the vertical through the spider: that rotation is a neutral
+        mode of the steady equations (damped only by drag ~ C/dt), along which Newton's
+        round-off lets a large-dt step drift without changing the state's physics."""
+        r = self.scene.positions(self.integ.q) - self.scene.positions(self.integ.q)[0]
+        rh2 = float(np.einsum("ij,ij->", r[:, :2], r[:, :2]))
+        if rh2 == 0.0:
+            return dv
+        omega = float(np.sum(r[:, 0] * dv[:, 1] - r[:, 1] * dv[:, 0])) / rh2  # 1/s
+        spin = np.zeros_like(dv)
+        spin[:, 0], spin[:, 1] = -omega * r[:, 1], omega * r[:, 0]
+        return dv - spin
+
+    def uniform_velocity(self, V: np.ndarray) -> np.ndarray:
+        """DOF velocity vector with every node moving at V (m/s) and no twist rate."""
+        v = np.zeros(self.scene.ndof)
+        v[: 3 * self.scene.n_nodes] = np.tile(V, self.scene.n_nodes)
+        return v
+
+    def steady_residual(self, V: np.ndarray) -> float:
+        """|F(q, v = V)|_inf / F_ref: the backward-Euler residual of a rigid translation at V (inertia 0)."""
+        v = self.uniform_velocity(V)
+        q = self.integ.q
+        return float(np.abs(self.assembler.residual(q, StepContext(self.integ.t, 1.0, q - v, v))).max())
+
+    def solve(self, observe=None) -> TerminalResult:
+        """March pseudo-time steps until the network translates rigidly; ``observe(record)`` after each.
+
+        A converged state is then checked for stability (:meth:`growth_rate`); an unstable one is
+        left along its unstable mode with dt held below half the mode's time until the motion has
+        died down to a tenth of its peak (up to ``terminal.escapes`` times), since backward Euler
+        with dt > 2/lambda converges onto a saddle as onto a minimum.
+        """
+        integ, cfg, res = self.integ, self.config, TerminalResult()
+        tol = cfg["tolerance"]
+        dt = self.sim.case["time"]["dt_initial"]
+        dt_cap, t_release, peak = math.inf, 0.0, 0.0
+        r_prev = None
+        V_prev = integ.v[:3].copy()
+        for attempt in range(cfg["max_steps"]):
+            q_new, record, step = integ.attempt(dt)
+            res.newton_iterations += record.iterations
+            res.linear_iterations += record.linear_iterations
+            res.preconditioner_fallbacks += record.fallback
+            if not record.accepted:
+                if isinstance(integ.last_error, PluginError):
+                    raise integ.last_error  # a broken contract does not heal with a smaller dt
+                res.rejected_steps += 1
+                res.largest_rejected_dt = max(res.largest_rejected_dt, dt)
+                res.rows.append([res.steps, integ.t, dt, *integ.v[:3], res.velocity_mismatch,
+                                 res.velocity_change, res.steady_residual, record.iterations,
+                                 record.linear_iterations, 1])
+                dt /= 4.0
+                if dt < self.dt_min:
+                    cause = f" ({integ.last_error})" if integ.last_error else ""
+                    res.message = (f"terminal solve failed: Newton did not converge even with pseudo-time step "
+                                   f"dt={dt * 4:.3g} s ({record.reason}, scaled residual {record.residual:.3g})"
+                                   f"{cause}; reached velocity mismatch {res.velocity_mismatch:.3g} and steady "
+                                   f"residual {res.steady_residual:.3g}. Fix: lower time.dt_initial or "
+                                   f"terminal.growth_max, or raise solver.max_iterations")
+                    return res
+                continue
+            for term in integ.terms:
+                term.accept_step(q_new, step)
+            integ.v = (q_new - integ.q) / dt
+            integ.q = q_new
+            integ.t += dt
+            self.recentre()
+            res.steps += 1
+            res.pseudo_time = integ.t
+            res.dt_min_used, res.dt_max_used = min(res.dt_min_used, dt), max(res.dt_max_used, dt)
+            res.last_residual = record.residual
+
+            V = integ.v[:3].copy()
+            scale = max(float(np.linalg.norm(V)), self.v_floor)
+            dv = self.without_spin(self.scene.positions(integ.v) - V)
+            res.velocity_mismatch = float(np.sqrt(np.einsum("ij,ij->i", dv, dv).max())) / scale
+            res.velocity_change = float(np.linalg.norm(V - V_prev)) / scale
+            res.steady_residual = self.steady_residual(V)
+            res.velocity_scale = scale
+            V_prev = V
+            res.rows.append([res.steps, integ.t, dt, *V, res.velocity_mismatch, res.velocity_change,
+                             res.steady_residual, record.iterations, record.linear_iterations, 0])
+            if observe is not None:
+                observe(record)
+            peak = max(peak, res.velocity_mismatch)
+            if integ.t >= t_release and res.velocity_mismatch <= max(ESCAPED, 0.1 * peak):
+                dt_cap = math.inf  # past the unstable motion, settling near the next state: converge onto it
+            rigid = res.velocity_mismatch <= tol
+            # Newton's tolerance leaves a shape error ~ ftol W / K_soft, i.e. a mismatch ~ 1/dt: where dt
+            # cannot grow far enough, a state whose steady residual is at Newton's tolerance is steady.
+            balanced = res.steady_residual <= 10.0 * self.ftol and res.velocity_mismatch <= math.sqrt(tol)
+            if (rigid or balanced) and res.velocity_change <= tol and dt_cap == math.inf:
+                res.converged = True
+                res.message = (f"terminal state after {res.steps} pseudo-time steps: velocity mismatch "
+                               f"{res.velocity_mismatch:.2e}, change {res.velocity_change:.2e} "
+                               f"(tolerance {tol:g}), steady residual {res.steady_residual:.2e}")
+                if not cfg["stability"]:
+                    return res
+                growth, mode = self.growth_rate(V)
+                res.growth_rate, res.stable = growth, growth <= 0.0
+                if res.stable:
+                    res.message += f"; stable (slowest modes checked, largest growth rate {growth:.2e} 1/s)"
+                    return res
+                if res.escapes >= cfg["escapes"]:
+                    res.message += (f"; UNSTABLE (growth rate {growth:.3g} 1/s) after {res.escapes} escapes "
+                                    f"(terminal.escapes)")
+                    return res
+                # Leave the saddle along its unstable mode, following it in (pseudo-)time.
+                res.escapes += 1
+                res.converged = False
+                self.perturb(mode)
+                dt, dt_cap, t_release, peak = 0.1 / growth, 0.5 / growth, integ.t + 5.0 / growth, 0.0
+                r_prev = None
+                continue
+            r = max(res.steady_residual, np.finfo(float).tiny)
+            ser = cfg["growth_max"] if r_prev is None else r_prev / r
+            easy = EASY_GROWTH if record.iterations <= self.easy_iterations else 1.0
+            ratio = float(np.clip(max(ser, easy), 0.5, cfg["growth_max"]))
+            r_prev = r
+            dt = min(dt * ratio, cfg["dt_max"], dt_cap)
+        res.message = (f"terminal solve did not converge in terminal.max_steps={cfg['max_steps']} pseudo-time "
+                       f"steps: velocity mismatch {res.velocity_mismatch:.3g}, change {res.velocity_change:.3g} "
+                       f"(tolerance {tol:g}), steady residual {res.steady_residual:.3g}, last dt {dt:.3g} s. "
+                       f"Fix: raise terminal.max_steps or terminal.growth_max, or loosen terminal.tolerance")
+        return res
+
+    def growth_rate(self, V: np.ndarray, k: int = 12) -> tuple[float, tuple | None]:
+        """Largest growth rate (1/s) among the slow modes of :meth:`slow_modes`, and that mode.
+
+        The rigid rotation about the vertical (lambda = 0) is left out. Returns (0, None) when
+        all are stable.
+        """
+        lam, X, pos, sigma = self.slow_modes(V, k)
+        keep = np.abs(lam) > 1e-6 * sigma  # the rotation about the vertical and other neutral modes
+        if not keep.any() or lam[keep].real.max() <= 1e-6 * sigma:
+            return 0.0, None
+        i = np.flatnonzero(keep)[np.argmax(lam[keep].real)]
+        return float(lam[i].real), (pos, np.real(X[:, i]))
+
+    def slow_modes(self, V: np.ndarray, k: int = 12):
+        """The k eigenvalues lambda (1/s) of C d(delta)/dt = -K delta nearest sigma = |V|/l_t.
+
+        K = -dF/dq and C = -dF/dv (positions only, scaled rows) come from the assembled
+        backward-Euler Jacobian J(dt) = M/dt^2 + C/dt + K at dt = 1 and 1/2 s with v = V,
+        plus, where a term applies part of its Jacobian matrix-free (Coulomb's far pairs), that
+        action, which belongs to K. Shift-invert: (K + sigma C)^-1 C x = x / (sigma - lambda),
+        the inverse by LU of the assembled part, or GMRES preconditioned by it (to 1e-8) when
+        there is an action; unstable modes slower than about 2 sigma come first.
+        Returns (lambda, eigenvectors, position rows, sigma).
+        """
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import LinearOperator, eigs, gmres, splu
+
+        asm, q, integ = self.assembler, self.integ.q, self.integ
+        v = self.uniform_velocity(V)
+        pos = np.flatnonzero(self.scene.position_dof[asm.free])
+        n = pos.size
+        sigma = max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
+        if n < 4:
+            return np.zeros(0), np.zeros((n, 0)), pos, sigma
+
+        def context(dt):
+            return StepContext(integ.t, dt, q - dt * v, v)
+
+        def jacobian(dt):
+            _, values = asm.residual_and_jacobian(q, context(dt))
+            return asm.jacobian_matrix(values)[pos][:, pos]
+
+        mass = sp.diags((asm.inertia_mass / asm.row_scale[asm.free])[pos])
+        A1, A2 = jacobian(1.0) - mass, jacobian(0.5) - 4.0 * mass
+        C, K = (A2 - A1).tocsc(), (2.0 * A1 - A2).tocsc()
+        shifted = (K + sigma * C).tocsc()
+        lu = splu(shifted)
+        if asm.matrix_free:
+            def shifted_times(x):
+                du = np.zeros(asm.n_free)
+                du[pos] = x
+                return shifted @ x + asm.jacobian_action(q, context(1.0), du)[pos]
+
+            full = LinearOperator((n, n), matvec=shifted_times, dtype=float)
+            preconditioner = LinearOperator((n, n), matvec=lu.solve, dtype=float)
+
+            # Below 1e-8 the action's round-off, amplified by the near-neutral modes, stalls GMRES.
+            def inverse(b):
+                y, info = gmres(full, b, rtol=1e-8, atol=0.0, restart=100, maxiter=20, M=preconditioner)
+                miss = np.linalg.norm(b - full @ y) / max(np.linalg.norm(b), np.finfo(float).tiny)
+                if info != 0 and miss > 1e-6:
+                    raise RunFailure(f"stability check: GMRES on the shifted Jacobian reached only {miss:.2g} "
+                                     f"(relative) in 2000 iterations. Fix: set terminal.stability = false, or "
+                                     f"[plugins.coulomb] jacobian = \"exact\" for this size")
+                return y
+        else:
+            inverse = lu.solve
+        op = LinearOperator((n, n), matvec=lambda x: inverse(C @ x), dtype=float)
+        theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-8 if asm.matrix_free else 1e-10, maxiter=20 * n)
+        return sigma - 1.0 / theta, X, pos, sigma
+
+    def perturb(self, mode) -> None:
+        """Displace the nodes along an unstable mode, the largest node moving 1e-3 l_t."""
+        pos, x = mode
+        d = np.zeros(self.scene.ndof)
+        d[self.assembler.free[pos]] = x
+        nodes = self.scene.positions(d)
+        nodes -= nodes[0]
+        peak = np.sqrt(np.einsum("ij,ij->i", nodes, nodes).max())
+        self.scene.positions(self.integ.q)[:] += 1e-3 * self.scene.reference_length * nodes / peak
+
+
+def write_table(path: Path, rows) -> None:
+    """terminal.csv: one row per pseudo-time step (rejected ones flagged)."""
+    with open(path, "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(COLUMNS)
+        for row in rows:
+            writer.writerow([int(row[0]), *(repr(float(v)) for v in row[1:9]), int(row[9]), int(row[10]),
+                             int(row[11])])
+
+
+def run_terminal(sim) -> dict:
+    """Solve ``sim``'s case for its terminal state; write case.toml, terminal.csv, summary.json and a frame."""
+    from gossamer.io.files import write_atomic, write_json
+    from gossamer.io.vtk import SeriesWriter
+    from gossamer.core.observables import ShapeTracker
+
+    case, scene, integ, out = sim.case, sim.scene, sim.integrator, sim.out_dir
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        write_atomic(out / "case.toml", case.to_toml())
+    sim.say(sim.describe() + f"\nterminal solve in the far field E0 = {scene.field_model.far_field():g} V/m "
+            f"(uniform), tolerance {case['terminal']['tolerance']:g}")
+    wall0, cpu0 = clock.perf_counter(), clock.process_time()
+    solver = TerminalSolver(sim)
+    progress_every, last, count = case["output"]["progress"], [wall0], [0]
+
+    def observe(record):
+        sim.step_done(record)
+        count[0] += 1
+        now = clock.perf_counter()
+        if progress_every and now - last[0] >= progress_every:
+            last[0] = now
+            sim.say(f"pseudo-step {count[0]}  dt={record.dt:.3g} s  newton={record.iterations}  "
+                    f"vz={integ.v[2]:.6g} m/s")
+
+    try:
+        result = solver.solve(observe)
+    except (RunFailure, PluginError) as error:
+        result = TerminalResult(message=f"terminal solve failed: {error}")
+    status = "finished" if result.converged else "failed"
+    sim.say(result.message if result.converged else f"run failed: {result.message}")
+
+    shape = ShapeTracker(scene)
+    shape.update(0.0, integ.q)
+    shape.min_distance_time = None  # the terminal shape, not a time
+    dt_ref = 1.0  # s: the velocity (q - q_old)/dt of the output context is V whatever dt
+    steady = {"steady": result.converged, "terminal_velocity": float(integ.v[2]), "steady_time": None}
+    if out is not None:
+        write_table(out / "terminal.csv", result.rows)
+        if case["output"]["vtk"]:
+            SeriesWriter(out).write(scene, integ.q, integ.v, integ.t, sim.frame_data(dt_ref))
+    stats = {"steps": result.steps, "rejected_steps": result.rejected_steps,
+             "newton_iterations": result.newton_iterations, "linear_iterations": result.linear_iterations,
+             "preconditioner_fallbacks": result.preconditioner_fallbacks,
+             "dt_min_used": None if math.isinf(result.dt_min_used) else result.dt_min_used,
+             "dt_max_used": result.dt_max_used, "largest_rejected_dt": result.largest_rejected_dt,
+             "last_residual": result.last_residual}
+    summary = {
+        "status": status,
+        "message": result.message,
+        "mode": "terminal",
+        "case_id": case.case_id,
+        "plugins": [t.name for t in sim.terms],
+        "left_out": sim.left_out,
+        "wide_vectors": wide_vectors(),
+        "t_end": integ.t,
+        "t_end_requested": None,
+        **stats,
+        "wall_time": clock.perf_counter() - wall0,
+        "cpu_time": clock.process_time() - cpu0,
+        "resumed": False,
+        "final_position": integ.q[:3].tolist(),
+        "final_velocity": integ.v[:3].tolist(),
+        "reference_force": scene.reference_force,
+        "terminal": result.summary(case["terminal"]["tolerance"]),
+        **sim.observables(None, None, dt_ref, shape, steady=steady),
+    }
+    turning = max_turning_angle(scene, integ.q)
+    summary["terminal"]["max_turning_angle"] = turning
+    if turning > FOLD_ANGLE:
+        summary["warnings"].append(
+            f"the terminal shape has a fold: two edges of a thread meet at {turning:.0f} deg; with no contact "
+            f"model a folded thread is a steady state too, but not the one a march from rest reaches. Fix: lower "
+            f"time.dt_initial or terminal.growth_max, or check against a march")
+    for warning in summary["warnings"]:
+        sim.say(f"warning: {warning}")
+    sim.spider_track = [(0.0, float(integ.q[2]), 0.0), (integ.t, float(integ.q[2]), float(integ.v[2]))]
+    if out is not None:
+        write_json(out / "summary.json", summary)
+    sim.solver.destroy()
+    return summary

@@ -1,0 +1,1 @@
+"""Resistive Force Theory drag on the threads."""

@@ -1,0 +1,1 @@
+"""Discrete Elastic Rods: the force term and its compiled kernels."""

@@ -1,0 +1,1 @@
+"""Reference implementations used only as test oracles (vectorised numpy or plain loops)."""
