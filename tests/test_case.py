@@ -4,7 +4,7 @@ import tomllib
 
 import pytest
 
-from gossamer.core.case import SCHEMA, apply_override, case_from_dict, load_case, validate
+from gossamer.core.case import SCHEMA, apply_override, case_from_dict, load_case, set_dotted, validate
 from gossamer.core.errors import CaseError
 
 
@@ -68,6 +68,29 @@ def test_override_parses_toml_values_and_nests():
     assert raw["air"]["velocity"] == [0, 0, 0.1]
     with pytest.raises(CaseError, match="section.key=value"):
         apply_override(raw, "threads.count")
+
+
+def test_the_dotted_setter_nests_refuses_a_value_as_a_section_and_makes_integer_keys_ints():
+    raw = {"threads": {"count": 2}}
+    set_dotted(raw, "threads.count", 4.0)               # a sweep's linspace gives floats
+    assert raw["threads"]["count"] == 4 and isinstance(raw["threads"]["count"], int)
+    set_dotted(raw, "threads.length", 1.0)
+    assert isinstance(raw["threads"]["length"], float)
+    value = [0.0, 0.0, 1.0]
+    set_dotted(raw, "plugins.coulomb.far_action", "tree")
+    set_dotted(raw, "air.velocity", value)
+    value[2] = 5.0
+    assert raw["plugins"]["coulomb"]["far_action"] == "tree" and raw["air"]["velocity"] == [0.0, 0.0, 1.0]
+    with pytest.raises(CaseError, match="'count' is a value, not a section"):
+        set_dotted(raw, "threads.count.x", 1)
+    with pytest.raises(CaseError, match="names a section and a key"):
+        set_dotted(raw, "threads", 1)
+
+
+def test_a_case_answers_in_for_its_sections():
+    case = case_from_dict({"air": {}})
+    assert "air" in case and case.has("air")
+    assert "charge" not in case and not case.has("charge")
 
 
 def test_load_case_reports_toml_syntax_with_the_file(tmp_path):

@@ -111,8 +111,18 @@ class InfJacobian(NodeTerm):
         return [(F, J)]
 
 
+class NeedsAir(NodeTerm):
+    """A term whose left_out refuses a scene without [air]."""
+
+    name = "needs_air"
+
+    @classmethod
+    def left_out(cls, scene):
+        return None if "air" in scene.case else "no [air] section"
+
+
 BROKEN = [OutsideStencil, NegativeStencil, FlatStencil, WrongJacobian, WrongForce, MissingBlock,
-          NaNForce, InfJacobian]
+          NaNForce, InfJacobian, NeedsAir]
 
 
 @hookimpl
@@ -232,6 +242,30 @@ def test_a_misspelt_option_of_a_plugin_term_is_refused_with_a_suggestion():
         Simulation(case, None, manager=plugin_manager(extra_plugins=[PLUGIN]), echo=False)
     assert str(error.value) == ("<dict>: [plugins.node_term.scael] force term 'node_term' has no option "
                                 "'scael'. Fix: did you mean 'scale'?")
+
+
+def test_a_requested_term_that_cannot_run_in_the_scene_is_an_error():
+    with pytest.raises(CaseError) as error:
+        simulation("needs_air")
+    assert str(error.value) == ("<dict>: [plugins.extra] force term 'needs_air' is requested but cannot run in "
+                                "this scene: no [air] section. Fix: give the scene what the term needs, or remove "
+                                "'needs_air' from [plugins] extra")
+    with_air = case_from_dict({**CASE, "air": {}, "plugins": {"extra": ["needs_air"]}})
+    sim = Simulation(with_air, None, manager=plugin_manager(extra_plugins=[PLUGIN]), echo=False)
+    assert "needs_air" in [term.name for term in sim.terms]
+
+
+def test_an_unknown_term_names_the_registered_ones_and_how_to_list_the_installed():
+    case = case_from_dict({**CASE, "plugins": {"extra": ["thermal_updraft"]}})
+    with pytest.raises(CaseError) as error:
+        Simulation(case, None, manager=plugin_manager(extra_plugins=[PLUGIN]), echo=False)
+    message = str(error.value)
+    assert message.startswith("<dict>: [plugins.extra] unknown force term 'thermal_updraft'. Fix: registered "
+                              "terms: coulomb, elastic_rod, electrostatic_lift, flat_stencil")
+    assert "`gossamer plugins` lists what is installed in this environment" in message
+    close = case_from_dict({**CASE, "plugins": {"extra": ["node_trem"]}})
+    with pytest.raises(CaseError, match="Fix: did you mean 'node_term'\\?$"):
+        Simulation(close, None, manager=plugin_manager(extra_plugins=[PLUGIN]), echo=False)
 
 
 # ---------------------------------------------------------------- a wrong Jacobian: the checks say where
