@@ -272,8 +272,8 @@ def test_lift_value(name):
     F = node_forces(ElectrostaticLift(scene), q, step_context(scene, q))
     np.testing.assert_allclose(F[:, 2], scene.charge * field_formula(name, z), rtol=1e-12)
     assert np.all(F[:, :2] == 0.0)
-    assert F[0, 2] != 0.0  # the spider's Q_s is lifted too
-    np.testing.assert_allclose(F[0, 2], 3e-12 * field_formula(name, z[:1])[0], rtol=1e-12)
+    # The spider node is lifted too: Q_s and the half edges of both threads next to it (2e-9 C on 16 edges).
+    np.testing.assert_allclose(F[0, 2], (3e-12 + 2 * 0.5 * 2e-9 / 16) * field_formula(name, z[:1])[0], rtol=1e-12)
 
 
 @pytest.mark.parametrize("cls, far", [(UniformField, -120.0), (GorhamField, -120.0), (MorleyField, 7.41e3)])

@@ -55,18 +55,21 @@ def test_start_geometry_straight_vertical_and_spaced(count):
         assert np.all(np.diff(x[nodes, 2]) > 0)
 
 
-@pytest.mark.parametrize("mode", ["tip", "uniform", "voronoi"])
+@pytest.mark.parametrize("mode", ["tip", "uniform", "equal"])
 def test_charges_sum_to_the_total_and_sit_where_asked(mode):
     s = scene_of(threads={"count": 4, "nodes": 10}, charge={"total": 2e-9, "distribution": mode})
-    assert s.charge[0] == 3e-12
-    np.testing.assert_allclose(s.charge[1:].sum(), 2e-9, rtol=1e-12)
+    threads_at_spider = 4 * 0.5e-9 / 20 if mode == "uniform" else 0.0   # the half edges next to the spider
+    np.testing.assert_allclose(s.charge[0], 3e-12 + threads_at_spider, rtol=1e-12)
+    np.testing.assert_allclose(s.charge.sum(), 2e-9 + 3e-12, rtol=1e-12)
     per_thread = s.charge[1:].reshape(4, 10)
     if mode == "tip":
         assert np.count_nonzero(s.charge[1:]) == 4 and np.all(s.charge[s.tip_nodes] == 0.5e-9)
-    elif mode == "uniform":
+    elif mode == "equal":
         np.testing.assert_allclose(per_thread, 0.5e-9 / 10)
     else:
-        np.testing.assert_allclose(per_thread[:, -1], 0.5 * per_thread[:, 0])
+        # The line density over the Voronoi cells: a tenth of the thread's charge a node, the tip half that.
+        np.testing.assert_allclose(per_thread[:, :-1], 0.5e-9 / 10, rtol=1e-12)
+        np.testing.assert_allclose(per_thread[:, -1], 0.5 * 0.5e-9 / 10, rtol=1e-12)
 
 
 def test_no_charge_section_means_no_charge():

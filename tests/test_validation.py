@@ -52,8 +52,8 @@ def test_single_vertical_thread_reaches_the_closed_form_terminal_velocity(distri
 def rigid_thread(charges, heights, field, t_end, t_eval):
     """1-D model: the thread as a rigid vertical line above the spider (independent of DER).
 
-    (m_s + m_t) dv/dt = sum_k q_k E(z + h_k) + Q_s E(z) - (m_s + m_t) g - c v,
-    c = eta_par l_t + 6 pi mu r_s.
+    (m_s + m_t) dv/dt = sum_k q_k E(z + h_k) - (m_s + m_t) g - c v, c = eta_par l_t + 6 pi mu r_s,
+    over every node k, the spider's (h_0 = 0: Q_s and, with uniform charge, the threads' half edges) included.
     """
     mass = M_S + RHO * np.pi * R_T ** 2 * L_T
     c = eta_parallel() * L_T + 6 * np.pi * MU * R_S
@@ -61,8 +61,7 @@ def rigid_thread(charges, heights, field, t_end, t_eval):
     def rhs(t, y):
         z, v = y
         E_nodes, _ = field.value(z + heights)
-        E_spider, _ = field.value(np.array([z]))
-        lift = charges @ E_nodes + Q_S * E_spider[0]
+        lift = charges @ E_nodes
         return [v, (lift - mass * G - c * v) / mass]
 
     sol = solve_ivp(rhs, (0, t_end), [0.0, 0.0], t_eval=t_eval, rtol=1e-10, atol=1e-14, method="LSODA")
@@ -86,16 +85,17 @@ def test_morley_chamber_matches_the_rigid_thread_model_and_converges_in_dt(distr
         sim, _ = run(raw)
         track = np.asarray(sim.spider_track)
         scene = sim.scene
-        nodes = np.arange(1, scene.n_nodes)
-        heights = scene.positions(scene.q0)[nodes, 2]
-        z_ref, v_ref = rigid_thread(scene.charge[nodes], heights, field, 0.15, track[:, 0])
+        heights = scene.positions(scene.q0)[:, 2] - scene.positions(scene.q0)[0, 2]
+        z_ref, v_ref = rigid_thread(scene.charge, heights, field, 0.15, track[:, 0])
         errors.append((np.max(np.abs(track[:, 1] - z_ref)), np.max(np.abs(track[:, 2] - v_ref))))
     (z_coarse, v_coarse), (z_fine, v_fine) = errors
     # First order: 4x smaller steps give 4x smaller errors (measured 3.9x; accept > 3.3x).
     assert z_coarse / z_fine > 3.3 and v_coarse / v_fine > 3.3
-    # Measured at dt = 0.25 ms: 1.5e-4 m/s (tip) and 2.6e-4 m/s (uniform), i.e. 0.2-0.3 %
-    # of the 8.5 cm/s steady speed, and 2e-5 m in z.
-    assert v_fine < 4e-4 and z_fine < 4e-5
+    # Measured at dt = 0.25 ms: 1.5e-4 m/s and 8.5e-6 m (tip), 5.7e-4 m/s and 4.8e-5 m (uniform: the lift of
+    # the spider's share of the thread charge acts at once), i.e. 0.2-0.7 % of the 8.5 cm/s steady speed;
+    # the bounds are 1.3 times those.
+    v_bound, z_bound = {"tip": (2e-4, 1.1e-5), "uniform": (7.5e-4, 6.3e-5)}[distribution]
+    assert v_fine < v_bound and z_fine < z_bound
 
 
 def test_gorham_threshold_follows_the_force_balance():
@@ -147,3 +147,23 @@ def test_threads_that_touch_are_reported_as_a_warning():
     raw["field"] = {"model": "morley"}
     _, apart = run(raw)
     assert apart["min_thread_distance"] > 2 * R_T and apart["warnings"] == []
+
+
+def two_threads_terminal(nodes, distribution):
+    raw = {"threads": {"count": 2, "nodes": nodes, "length": L_T},
+           "charge": {"total": 5e-9, "distribution": distribution}, "air": {}, "field": {"model": "morley"},
+           "time": {"mode": "terminal"}, "output": {"vtk": False, "progress": 0.0}}
+    return run(raw)[1]
+
+
+def test_uniform_charge_converges_in_the_nodes_and_the_papers_equal_share_does_not():
+    # Two threads, 5 nC, Morley far field, terminal state (docs/theory.md, "Uniform charge"): the line
+    # density gives v_bar 1.59094 / 1.59068 at N_t = 50 / 200 (1.6e-4 apart, converging to the 1.5904-1.5905
+    # of a steady string model); the bound is twice that. The equal share moves v_bar by 6.9 % between the
+    # same resolutions (1.848 -> 1.728) and the tip spread by 28 %.
+    coarse, fine = (two_threads_terminal(n, "uniform") for n in (50, 200))
+    assert abs(coarse["v_bar"] / fine["v_bar"] - 1) < 3e-4
+    assert abs(fine["v_bar"] - 1.5905) < 5e-4
+    assert abs(coarse["tip_spread"] / fine["tip_spread"] - 1) < 8e-3          # measured 4.3e-3
+    equal = [two_threads_terminal(n, "equal") for n in (50, 200)]
+    assert equal[0]["v_bar"] / equal[1]["v_bar"] - 1 > 0.05

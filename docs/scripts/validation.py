@@ -24,7 +24,7 @@ def terminal_velocity():
     print("## single vertical thread, uniform field E0 = 1e4 V/m, Q_t = 1.5 nC, N_t = 100")
     E0, Q = 1.0e4, 1.5e-9
     v_t = ((Q + Q_S) * E0 - (M_S + m_t) * G) / c
-    for mode in ("tip", "uniform", "voronoi"):
+    for mode in ("tip", "uniform", "equal"):
         _, s = run(single({"model": "uniform", "E0": E0}, Q, mode, t_end=4.0))
         print(f"{mode:8s} v = {s['terminal_velocity']:.6f} m/s, closed form {v_t:.6f}, "
               f"rel. error {s['terminal_velocity'] / v_t - 1:+.2e}, steady after {s['steady_time']:.2f} s")
@@ -39,9 +39,8 @@ def morley():
                 raw["threads"]["youngs_modulus"] = Y
                 sim, _ = run(raw)
                 track = np.asarray(sim.spider_track)
-                nodes = np.arange(1, sim.scene.n_nodes)
-                z, v = rigid_thread(sim.scene.charge[nodes], sim.scene.positions(sim.scene.q0)[nodes, 2],
-                                    MORLEY, 0.15, track[:, 0])
+                x0 = sim.scene.positions(sim.scene.q0)
+                z, v = rigid_thread(sim.scene.charge, x0[:, 2] - x0[0, 2], MORLEY, 0.15, track[:, 0])
                 print(f"Y={Y:.0e} {mode:8s} dt={dt:.2e}: max|dz|={np.abs(track[:, 1] - z).max():.2e} m, "
                       f"max|dv|={np.abs(track[:, 2] - v).max():.2e} m/s")
     print("## charges")

@@ -83,8 +83,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "charge": {
         "total": Key("float", 2.5e-9, "C", "signed charge Q_t of all threads together, split equally",
                      plausible=(0.0, 1e-4)),
-        "distribution": Key("str", "tip", "-", "where a thread's charge sits", None,
-                            ("tip", "uniform", "voronoi")),
+        "distribution": Key("str", "tip", "-", "where a thread's charge sits: tip (on the tip node), uniform "
+                            "(a uniform line density: each node its Voronoi cell's share), equal (the paper's "
+                            "literal equal share per node, tip included; does not converge in N_t)", None,
+                            ("tip", "uniform", "equal")),
         "spider_in_coulomb": Key("bool", False, "-", "let the spider charge Q_s take part in Coulomb repulsion"),
     },
     "air": {
@@ -213,12 +215,16 @@ def case_id(data: dict[str, Any]) -> str:
 
     A time-marched case (``time.mode = "march"``) leaves ``time.mode`` and
     ``[terminal]`` out: they do not change its result, and the ids of the cases
-    run before they existed stay valid (campaign tables, checkpoints).
+    run before they existed stay valid (campaign tables, checkpoints). A
+    uniformly charged case carries the rule's name, so that it never takes
+    the id of a case run when "uniform" meant the equal share.
     """
     if data.get("time", {}).get("mode", "march") == "march":
         data = {k: v for k, v in data.items() if k != "terminal"}
         if "time" in data:
             data["time"] = {k: v for k, v in data["time"].items() if k != "mode"}
+    if data.get("charge", {}).get("distribution") == "uniform":
+        data = {**data, "uniform_rule": "voronoi"}  # "uniform" once meant the equal share: new ids for new physics
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 

@@ -122,9 +122,13 @@ def thread_layout(count: int, spacing: float, direction: np.ndarray) -> np.ndarr
 def node_charges(case: Case, n_threads: int, n_per: int, voronoi: np.ndarray) -> np.ndarray:
     """Charges per node (C) from ``[charge]`` and ``[spider] charge`` (paper, Sec. II B).
 
-    tip: Q_t/n_t on each tip node. uniform: the paper's q_i = (Q_t/n_t) dl/l_t,
-    equal on a thread's N_t nodes. voronoi: (Q_t/n_t) weighted by each node's
-    Voronoi length (half at the tip), normalised to the thread's charge.
+    Each thread carries Q_t/n_t. tip: all of it on the tip node. uniform: the
+    line density Q_t/(n_t l_t), each node the charge of its Voronoi cell (dl
+    inside, dl/2 at the tip, and the threads' half edges next to the spider on
+    node 0, which carries Q_s besides), so the answers converge in N_t.
+    equal: the paper's literal q_i = (Q_t/n_t) dl/l_t, the same on all N_t
+    thread nodes, which puts an extra Q_t/(2 n_t N_t) at the tip and does not
+    converge in N_t.
     """
     charge = np.zeros(n_threads * n_per + 1)
     if not case.has("charge"):
@@ -136,11 +140,12 @@ def node_charges(case: Case, n_threads: int, n_per: int, voronoi: np.ndarray) ->
     mode = case["charge"]["distribution"]
     if mode == "tip":
         charge[nodes[local == n_per - 1]] = per_thread
-    elif mode == "uniform":
+    elif mode == "equal":
         charge[nodes] = per_thread / n_per
     else:
-        weight = voronoi[nodes].reshape(n_threads, n_per)
-        charge[nodes] = (per_thread * weight / weight.sum(axis=1, keepdims=True)).ravel()
+        density = per_thread / case["threads"]["length"]     # C/m
+        charge[nodes] = density * voronoi[nodes]
+        charge[0] += density * voronoi[0]
     return charge
 
 
