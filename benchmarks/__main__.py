@@ -9,8 +9,9 @@ S1 one thread (the chamber case), S2t/S2u, S8t/S8u two and eight threads with ti
 charge, S32u and S100u 32 and 100 threads with uniform charge, S100ul 100 uniform threads at
 the paper's lift F_l_bar = 2.5 (3.31 nC in all). Each scene runs in its own
 process (so peak memory is its own, and its vector width follows the scene:
-``gossamer.core.vector_width``, the column ``wide_vectors``) with BLAS and OpenMP
-held to one thread. ``numpy_ms`` is
+``gossamer.core.vector_width``, the column ``wide_vectors``) with BLAS held to
+one thread; the compiled kernels take every core unless ``GOSSAMER_THREADS``
+says otherwise (the column ``threads``). ``numpy_ms`` is
 one straightforward vectorised numpy all-pairs Coulomb force evaluation over the scene's
 charged nodes, the yardstick of the performance targets (whole run < numpy_ms x Newton
 iterations).
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import os
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # BLAS; numba: GOSSAMER_THREADS
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
@@ -52,8 +53,8 @@ SCALING_THREADS = (1, 2, 4, 8, 16, 32, 64, 100)
 
 COLUMNS = ["scene", "status", "t_end", "wall_s", "cpu_s", "steps", "rejected", "newton_its", "linear_its",
            "newton_per_step", "dt_max_used", "peak_mb", "wall_per_sim_s", "ms_per_step", "ms_per_newton", "numpy_ms",
-           "terminal_velocity", "tip_spread", "repeats", "wall_s_max", "wide_vectors"]
-SHOWN = COLUMNS[:16] + ["repeats", "wall_s_max", "wide_vectors"]
+           "terminal_velocity", "tip_spread", "repeats", "wall_s_max", "wide_vectors", "threads"]
+SHOWN = COLUMNS[:16] + ["repeats", "wall_s_max", "wide_vectors", "threads"]
 
 
 def scene_case(name: str, t_end: float, extra: list[str]):
@@ -148,7 +149,7 @@ def run_scene(name: str, t_end: float, extra: list[str], budget: float | None = 
             "ms_per_newton": round(1e3 * wall / max(summary["newton_iterations"], 1), 2),
             "numpy_ms": round(numpy_ms, 2) if numpy_ms is not None else None,
             "terminal_velocity": summary["terminal_velocity"], "tip_spread": summary["tip_spread"],
-            "wide_vectors": summary["wide_vectors"]}
+            "wide_vectors": summary["wide_vectors"], "threads": summary["threads"]}
 
 
 def run_in_child(name: str, t_end: float, extra: list[str], timeout: float, budget: float | None) -> dict:

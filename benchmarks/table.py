@@ -106,14 +106,19 @@ def vectors(row: dict) -> str:
     return {"True": "512-bit", "False": "256-bit"}.get(row.get("wide_vectors") or "", "-")
 
 
+def threads(row: dict) -> str:
+    """The compiled kernels' threads; rows measured before the column existed ran on one."""
+    return row.get("threads") or "1"
+
+
 HEADER = ["scene", "what it is", "status", "steps (rejected)", "Newton its", "GMRES its",
-          "wall s (slowest)", "ms per Newton it", "peak MB", "vectors"]
+          "wall s (slowest)", "ms per Newton it", "peak MB", "vectors", "threads"]
 
 
 def scene_line(label: str, what: str, row: dict) -> str:
     cells = [label, what, status(row), f"{count(row['steps'])} ({count(row['rejected'])})",
              count(row["newton_its"]), gmres(row), wall(row), number(row["ms_per_newton"]),
-             count(row["peak_mb"]), vectors(row)]
+             count(row["peak_mb"]), vectors(row), threads(row)]
     return "| " + " | ".join(cells) + " |"
 
 

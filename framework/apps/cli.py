@@ -163,7 +163,8 @@ def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="gossamer", description="Ballooning-spider simulations",
                                 epilog="environment: GOSSAMER_VECTOR_WIDTH=auto (the default: 512-bit vectors "
                                        "where the processor has AVX-512 and the case has 1,000 charged nodes "
-                                       "or more), 512 or 256 (docs/engine.md, 'Vector width')")
+                                       "or more), 512 or 256 (docs/engine.md, 'Vector width'); GOSSAMER_THREADS=N threads for the "
+                                       "compiled kernels (default: every core, shared among a campaign's ranks)")
     sub = p.add_subparsers(dest="command", required=True)
     for add in SUBCOMMANDS:
         add(sub)

@@ -27,6 +27,7 @@ from gossamer.core.registry import build_registry, plugin_manager
 from gossamer.core.scene import build_scene
 from gossamer.solve.newton import NewtonSolver
 from gossamer.solve.stepping import Integrator, StepFailure
+from gossamer.core.threads import settle_threads
 from gossamer.core.vector_width import describe_width, settle_vector_width, wide_vectors
 
 
@@ -115,6 +116,7 @@ class Simulation:
             field_model = far_field_model(case, self.registry, field_model)
         self.scene = build_scene(case, field_model)
         settle_vector_width(int(self.scene.charged_nodes.size))  # before the terms compile their kernels
+        self.threads, self.threads_why = settle_threads()
         self.terms, self.left_out = select_terms(self.scene, case, self.registry)
         if self.mode == "terminal":
             from gossamer.drivers.terminal import check_terms
@@ -146,6 +148,7 @@ class Simulation:
                          (f" (not substructured: {self.solver.lean_lu_note})" if self.solver.lean_lu_note else ""))
         lines.extend(f"{term.name}: {note}" for term in self.terms if isinstance(term, MatrixFreeTerm) and (note := term.method_note()))
         lines.append(f"compiled kernels' vectors: {describe_width()}")
+        lines.append(f"compiled kernels' threads: {self.threads} ({self.threads_why})")
         return "\n".join(lines)
 
     def current_context(self, dt: float) -> StepContext:
@@ -286,6 +289,7 @@ class Simulation:
             "plugins": [t.name for t in self.terms],
             "left_out": self.left_out,
             "wide_vectors": wide_vectors(),
+            "threads": self.threads,
             "t_end": integ.t,
             "t_end_requested": t_end,
             **p.stats,

@@ -443,6 +443,7 @@ def run_terminal(sim) -> dict:
         "plugins": [t.name for t in sim.terms],
         "left_out": sim.left_out,
         "wide_vectors": wide_vectors(),
+        "threads": sim.threads,
         "t_end": integ.t,
         "t_end_requested": None,
         **stats,

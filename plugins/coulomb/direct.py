@@ -14,7 +14,7 @@ Units: x in m, charges in C, forces in N, the action in N per unit of d.
 """
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 from numba.extending import register_jitable
 
 from gossamer_plugins.coulomb.near import is_near
@@ -22,6 +22,11 @@ from gossamer_plugins.coulomb.near import is_near
 # Reassociation and fused multiply-adds let the pair loops vectorise; no NaN/Inf assumptions
 # (the closest-pair search starts from inf), and numpy's error model drops the division checks.
 FAST = {"fastmath": {"nsz", "arcp", "contract", "afn", "reassoc"}, "error_model": "numpy", "cache": True}
+PARALLEL = {**FAST, "parallel": True}
+# The all-pairs passes split their tile rows into this many blocks, interleaved (block b takes tiles b, b + BLOCKS,
+# ...), each summed by one thread into a buffer of its own, the buffers then added in block order: the result is
+# the same whatever the number of threads (numba's, gossamer.core.threads).
+BLOCKS = 16
 
 
 def high_low(x, precision):
@@ -81,7 +86,21 @@ def pair_share(rx, ry, rz, ux, uy, uz, qq, inv, three):
     return c3 * ux - c5 * rx, c3 * uy - c5 * ry, c3 * uz - c5 * rz
 
 
-@njit(**FAST)
+@njit(**PARALLEL)
+def block_total(sums, k_e):
+    """k_e times the blocks' sums (blocks, 3, n), added in block order: (n, 3)."""
+    blocks, _, n = sums.shape
+    total = np.empty((n, 3))
+    for i in prange(n):
+        for a in range(3):
+            s = 0.0
+            for b in range(blocks):
+                s += sums[b, a, i]
+            total[i, a] = k_e * s
+    return total
+
+
+@njit(**PARALLEL)
 def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     """The Jacobian action (dF/dx) d (n, 3) of every pair i != k, near ones included.
 
@@ -110,71 +129,70 @@ def all_pairs_action(hx, hy, hz, lx, ly, lz, charge, k_e, dx, dy, dz, one):
     n = hx.shape[0]
     tile = tile_size(n)
     zero, three = one - one, one + one + one
-    sx, sy, sz = np.zeros(n), np.zeros(n), np.zeros(n)
-    for start in range(0, n, tile):
-        stop = min(start + tile, n)
-        # The tile with itself, as slices: indices from 0 let the compiler vectorise the row's loop.
-        kx, ky, kz = hx[start:stop], hy[start:stop], hz[start:stop]
-        kxl, kyl, kzl = lx[start:stop], ly[start:stop], lz[start:stop]
-        kdx, kdy, kdz, kq = dx[start:stop], dy[start:stop], dz[start:stop], charge[start:stop]
-        for i in range(start, stop):
-            xi, yi, zi, ui, vi, wi, qi = hx[i], hy[i], hz[i], dx[i], dy[i], dz[i], charge[i]
-            xl, yl, zl, own = lx[i], ly[i], lz[i], i - start
-            ax = ay = az = zero
-            for k in range(stop - start):
-                rx = (xi - kx[k]) + (xl - kxl[k])
-                ry = (yi - ky[k]) + (yl - kyl[k])
-                rz = (zi - kz[k]) + (zl - kzl[k])
-                ux, uy, uz = ui - kdx[k], vi - kdy[k], wi - kdz[k]
-                inv = one / np.sqrt(rx * rx + ry * ry + rz * rz) if k != own else zero
-                tx, ty, tz = pair_share(rx, ry, rz, ux, uy, uz, qi * kq[k], inv, three)
-                ax += tx
-                ay += ty
-                az += tz
-            sx[i] += ax
-            sy[i] += ay
-            sz[i] += az
-        for first in range(stop, n, tile):
-            last = min(first + tile, n)
-            # The partner tile as contiguous slices: loads and the partner sums' stores vectorise.
-            kx, ky, kz = hx[first:last], hy[first:last], hz[first:last]
-            kxl, kyl, kzl = lx[first:last], ly[first:last], lz[first:last]
-            kdx, kdy, kdz, kq = dx[first:last], dy[first:last], dz[first:last], charge[first:last]
-            px = np.zeros(last - first, dtype=hx.dtype)
-            py, pz = np.zeros_like(px), np.zeros_like(px)
+    n_tiles = (n + tile - 1) // tile
+    blocks = min(BLOCKS, n_tiles)
+    sums = np.zeros((blocks, 3, n))
+    for b in prange(blocks):
+        sx, sy, sz = sums[b, 0], sums[b, 1], sums[b, 2]
+        for start in range(b * tile, n, blocks * tile):
+            stop = min(start + tile, n)
+            # The tile with itself, as slices: indices from 0 let the compiler vectorise the row's loop.
+            kx, ky, kz = hx[start:stop], hy[start:stop], hz[start:stop]
+            kxl, kyl, kzl = lx[start:stop], ly[start:stop], lz[start:stop]
+            kdx, kdy, kdz, kq = dx[start:stop], dy[start:stop], dz[start:stop], charge[start:stop]
             for i in range(start, stop):
                 xi, yi, zi, ui, vi, wi, qi = hx[i], hy[i], hz[i], dx[i], dy[i], dz[i], charge[i]
-                xl, yl, zl = lx[i], ly[i], lz[i]
+                xl, yl, zl, own = lx[i], ly[i], lz[i], i - start
                 ax = ay = az = zero
-                for k in range(last - first):
+                for k in range(stop - start):
                     rx = (xi - kx[k]) + (xl - kxl[k])
                     ry = (yi - ky[k]) + (yl - kyl[k])
                     rz = (zi - kz[k]) + (zl - kzl[k])
                     ux, uy, uz = ui - kdx[k], vi - kdy[k], wi - kdz[k]
-                    inv = one / np.sqrt(rx * rx + ry * ry + rz * rz)
+                    inv = one / np.sqrt(rx * rx + ry * ry + rz * rz) if k != own else zero
                     tx, ty, tz = pair_share(rx, ry, rz, ux, uy, uz, qi * kq[k], inv, three)
                     ax += tx
                     ay += ty
                     az += tz
-                    px[k] -= tx
-                    py[k] -= ty
-                    pz[k] -= tz
                 sx[i] += ax
                 sy[i] += ay
                 sz[i] += az
-            for k in range(last - first):
-                sx[first + k] += px[k]
-                sy[first + k] += py[k]
-                sz[first + k] += pz[k]
-    action = np.empty((n, 3))
-    for i in range(n):
-        action[i, 0] = k_e * sx[i]
-        action[i, 1] = k_e * sy[i]
-        action[i, 2] = k_e * sz[i]
-    return action
+            for first in range(stop, n, tile):
+                last = min(first + tile, n)
+                # The partner tile as contiguous slices: loads and the partner sums' stores vectorise.
+                kx, ky, kz = hx[first:last], hy[first:last], hz[first:last]
+                kxl, kyl, kzl = lx[first:last], ly[first:last], lz[first:last]
+                kdx, kdy, kdz, kq = dx[first:last], dy[first:last], dz[first:last], charge[first:last]
+                px = np.zeros(last - first, dtype=hx.dtype)
+                py, pz = np.zeros_like(px), np.zeros_like(px)
+                for i in range(start, stop):
+                    xi, yi, zi, ui, vi, wi, qi = hx[i], hy[i], hz[i], dx[i], dy[i], dz[i], charge[i]
+                    xl, yl, zl = lx[i], ly[i], lz[i]
+                    ax = ay = az = zero
+                    for k in range(last - first):
+                        rx = (xi - kx[k]) + (xl - kxl[k])
+                        ry = (yi - ky[k]) + (yl - kyl[k])
+                        rz = (zi - kz[k]) + (zl - kzl[k])
+                        ux, uy, uz = ui - kdx[k], vi - kdy[k], wi - kdz[k]
+                        inv = one / np.sqrt(rx * rx + ry * ry + rz * rz)
+                        tx, ty, tz = pair_share(rx, ry, rz, ux, uy, uz, qi * kq[k], inv, three)
+                        ax += tx
+                        ay += ty
+                        az += tz
+                        px[k] -= tx
+                        py[k] -= ty
+                        pz[k] -= tz
+                    sx[i] += ax
+                    sy[i] += ay
+                    sz[i] += az
+                for k in range(last - first):
+                    sx[first + k] += px[k]
+                    sy[first + k] += py[k]
+                    sz[first + k] += pz[k]
+    return block_total(sums, k_e)
 
 
-@njit(**FAST)
+@njit(**PARALLEL)
 def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     """Forces (n, 3) of every pair i != k, near ones included, and how many pairs are closer than sqrt(limit2).
 
@@ -199,60 +217,61 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     """
     n = px.shape[0]
     tile = tile_size(n)
-    sx, sy, sz = np.zeros(n), np.zeros(n), np.zeros(n)
-    close = 0
-    for start in range(0, n, tile):
-        stop = min(start + tile, n)
-        kx, ky, kz, kq = px[start:stop], py[start:stop], pz[start:stop], charge[start:stop]
-        for i in range(start, stop):
-            xi, yi, zi, qi, own = px[i], py[i], pz[i], charge[i], i - start
-            ax = ay = az = 0.0
-            for k in range(stop - start):
-                rx, ry, rz = xi - kx[k], yi - ky[k], zi - kz[k]
-                r2 = rx * rx + ry * ry + rz * rz
-                inv = inverse_distance(r2, refine) if k != own else 0.0
-                c3 = kq[k] * inv * inv * inv
-                ax += c3 * rx
-                ay += c3 * ry
-                az += c3 * rz
-                close += 1 if (r2 < limit2) & (k != own) else 0
-            sx[i] += qi * ax
-            sy[i] += qi * ay
-            sz[i] += qi * az
-        for first in range(stop, n, tile):
-            last = min(first + tile, n)
-            kx, ky, kz, kq = px[first:last], py[first:last], pz[first:last], charge[first:last]
-            fx, fy, fz = np.zeros(last - first), np.zeros(last - first), np.zeros(last - first)
+    n_tiles = (n + tile - 1) // tile
+    blocks = min(BLOCKS, n_tiles)
+    sums = np.zeros((blocks, 3, n))
+    closes = np.zeros(blocks, np.int64)
+    for b in prange(blocks):
+        sx, sy, sz = sums[b, 0], sums[b, 1], sums[b, 2]
+        close = 0
+        for start in range(b * tile, n, blocks * tile):
+            stop = min(start + tile, n)
+            kx, ky, kz, kq = px[start:stop], py[start:stop], pz[start:stop], charge[start:stop]
             for i in range(start, stop):
-                xi, yi, zi, qi = px[i], py[i], pz[i], charge[i]
+                xi, yi, zi, qi, own = px[i], py[i], pz[i], charge[i], i - start
                 ax = ay = az = 0.0
-                for k in range(last - first):
+                for k in range(stop - start):
                     rx, ry, rz = xi - kx[k], yi - ky[k], zi - kz[k]
                     r2 = rx * rx + ry * ry + rz * rz
-                    inv = inverse_distance(r2, refine)
-                    inv3 = inv * inv * inv
-                    c3 = kq[k] * inv3
+                    inv = inverse_distance(r2, refine) if k != own else 0.0
+                    c3 = kq[k] * inv * inv * inv
                     ax += c3 * rx
                     ay += c3 * ry
                     az += c3 * rz
-                    c3 = qi * inv3
-                    fx[k] -= c3 * rx
-                    fy[k] -= c3 * ry
-                    fz[k] -= c3 * rz
-                    close += 2 if r2 < limit2 else 0
+                    close += 1 if (r2 < limit2) & (k != own) else 0
                 sx[i] += qi * ax
                 sy[i] += qi * ay
                 sz[i] += qi * az
-            for k in range(last - first):
-                sx[first + k] += kq[k] * fx[k]
-                sy[first + k] += kq[k] * fy[k]
-                sz[first + k] += kq[k] * fz[k]
-    forces = np.empty((n, 3))
-    for i in range(n):
-        forces[i, 0] = k_e * sx[i]
-        forces[i, 1] = k_e * sy[i]
-        forces[i, 2] = k_e * sz[i]
-    return forces, close
+            for first in range(stop, n, tile):
+                last = min(first + tile, n)
+                kx, ky, kz, kq = px[first:last], py[first:last], pz[first:last], charge[first:last]
+                fx, fy, fz = np.zeros(last - first), np.zeros(last - first), np.zeros(last - first)
+                for i in range(start, stop):
+                    xi, yi, zi, qi = px[i], py[i], pz[i], charge[i]
+                    ax = ay = az = 0.0
+                    for k in range(last - first):
+                        rx, ry, rz = xi - kx[k], yi - ky[k], zi - kz[k]
+                        r2 = rx * rx + ry * ry + rz * rz
+                        inv = inverse_distance(r2, refine)
+                        inv3 = inv * inv * inv
+                        c3 = kq[k] * inv3
+                        ax += c3 * rx
+                        ay += c3 * ry
+                        az += c3 * rz
+                        c3 = qi * inv3
+                        fx[k] -= c3 * rx
+                        fy[k] -= c3 * ry
+                        fz[k] -= c3 * rz
+                        close += 2 if r2 < limit2 else 0
+                    sx[i] += qi * ax
+                    sy[i] += qi * ay
+                    sz[i] += qi * az
+                for k in range(last - first):
+                    sx[first + k] += kq[k] * fx[k]
+                    sy[first + k] += kq[k] * fy[k]
+                    sz[first + k] += kq[k] * fz[k]
+        closes[b] = close
+    return block_total(sums, k_e), closes.sum()
 
 
 @njit(**FAST)

@@ -18,9 +18,9 @@ Units as the direct kernels: x in m, q in C, the action in N per unit of d.
 """
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
-from gossamer_plugins.coulomb.direct import FAST, high_low, pair_share
+from gossamer_plugins.coulomb.direct import FAST, PARALLEL, high_low, pair_share
 
 
 
@@ -157,7 +157,7 @@ def gather(values, src):
     return out
 
 
-@njit(**FAST)
+@njit(**PARALLEL)
 def near_action(leaves, lo, hi, src_start, src, targets, sources, dx, dy, dz, one):
     """Per node (n, 3), the near leaves' share sum_k q_k T(x_i - x_k) (d_i - d_k), i != k (tree order).
 
@@ -174,7 +174,7 @@ def near_action(leaves, lo, hi, src_start, src, targets, sources, dx, dy, dz, on
     zero, three = one - one, one + one + one
     gdx, gdy, gdz = gather(dx, src), gather(dy, src), gather(dz, src)
     out = np.zeros((n, 3))
-    for l in range(leaves.size):
+    for l in prange(leaves.size):  # each target leaf by one thread: the same sums for any thread count
         first, last = src_start[l], src_start[l + 1]
         kx, ky, kz, kxl, kyl, kzl = gx[first:last], gy[first:last], gz[first:last], gxl[first:last], gyl[first:last], gzl[first:last]
         kdx, kdy, kdz, kq = gdx[first:last], gdy[first:last], gdz[first:last], gq[first:last]
@@ -273,7 +273,7 @@ def far_dipoles(far, P0, P1, P2):
     return pk
 
 
-@njit(**FAST)
+@njit(**PARALLEL)
 def tree_action(xs, qs, ds, lo, hi, child, centre, leaves, far_start, far, st, near_sum, k_e):
     """The all-pairs action (n, 3) in tree order: far cells by their moments, near leaves pair by pair.
 
@@ -295,7 +295,7 @@ def tree_action(xs, qs, ds, lo, hi, child, centre, leaves, far_start, far, st, n
     px, py, pz = xs[:, 0].copy(), xs[:, 1].copy(), xs[:, 2].copy()
     dx, dy, dz = ds[:, 0].copy(), ds[:, 1].copy(), ds[:, 2].copy()
     ox, oy, oz = near_sum[:, 0].copy(), near_sum[:, 1].copy(), near_sum[:, 2].copy()
-    for l in range(leaves.size):
+    for l in prange(leaves.size):  # each target leaf by one thread: the same sums for any thread count
         t = leaves[l]
         a0, b0 = lo[t], hi[t]
         # The leaf's far columns as views: indices from 0 let the compiler vectorise the loop.

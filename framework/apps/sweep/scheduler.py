@@ -25,6 +25,7 @@ from gossamer.apps.sweep.plan import LEADING, Plan, Task, load_sweep, parse_wher
 from gossamer.core.case import Case
 from gossamer.core.errors import CaseError, GossamerError
 from gossamer.core.hookspecs import hookimpl
+from gossamer.core.threads import settle_threads
 from gossamer.core.vector_width import charged_nodes_of, settle_vector_width
 from gossamer.io.files import to_jsonable, write_json
 from gossamer.io.results import ResultsTable, flatten_summary
@@ -411,6 +412,7 @@ def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedic
         if error is not None:
             return {"worker": True, "refused": error}
         settle_vector_width(charged)
+        settle_threads(comm.Get_size())
         worker(comm, out)
         return {"worker": True}
     error, charged = None, 0
@@ -422,6 +424,7 @@ def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedic
                             "check the values given to --where")
         charged = most_charged_nodes(tasks)
         settle_vector_width(charged)  # every rank the same width, before any case's kernels are imported
+        settle_threads(comm.Get_size())
     except GossamerError as problem:
         error = problem
     if comm.Get_size() > 1:
