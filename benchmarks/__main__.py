@@ -35,17 +35,19 @@ from pathlib import Path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# The "u" scenes: the converged line density (the paper case pins the paper's equal share).
+UNIFORM = {"charge.distribution": "uniform"}
 SCENES = {
     "S1": ("morley_chamber.toml", {}),
     "S2t": ("multi_thread_tip.toml", {"threads.count": 2, "charge.total": 5.0e-9}),
-    "S2u": ("multi_thread_uniform.toml", {"threads.count": 2, "charge.total": 5.0e-9}),
+    "S2u": ("multi_thread_uniform.toml", {"threads.count": 2, "charge.total": 5.0e-9, **UNIFORM}),
     "S8t": ("multi_thread_tip.toml", {"threads.count": 8, "charge.total": 20.0e-9}),
-    "S8u": ("multi_thread_uniform.toml", {"threads.count": 8, "charge.total": 20.0e-9}),
-    "S32u": ("multi_thread_uniform.toml", {"threads.count": 32, "charge.total": 80.0e-9}),
-    "S100u": ("multi_thread_uniform.toml", {"threads.count": 100, "charge.total": 250.0e-9}),
+    "S8u": ("multi_thread_uniform.toml", {"threads.count": 8, "charge.total": 20.0e-9, **UNIFORM}),
+    "S32u": ("multi_thread_uniform.toml", {"threads.count": 32, "charge.total": 80.0e-9, **UNIFORM}),
+    "S100u": ("multi_thread_uniform.toml", {"threads.count": 100, "charge.total": 250.0e-9, **UNIFORM}),
     # 100 uniform threads at the paper's lift F_l_bar = Q_t E0 / W_s = 2.5 (3.31 nC in all, 1 mg spider):
     # 1/5700 of S100u's Coulomb forces, so no explosive start.
-    "S100ul": ("multi_thread_uniform.toml", {"threads.count": 100, "charge.total": 3.31e-9}),
+    "S100ul": ("multi_thread_uniform.toml", {"threads.count": 100, "charge.total": 3.31e-9, **UNIFORM}),
 }
 
 # Scaling series: n_t threads of N_t = 100 nodes (100 to 10,000 nodes), 2.5 nC per thread.
@@ -65,7 +67,7 @@ def scene_case(name: str, t_end: float, extra: list[str]):
     else:  # scaling scenes: "n16t", "n64u"
         n_t, kind = int(name[1:-1]), name[-1]
         file = "multi_thread_tip.toml" if kind == "t" else "multi_thread_uniform.toml"
-        overrides = {"threads.count": n_t, "charge.total": 2.5e-9 * n_t}
+        overrides = {"threads.count": n_t, "charge.total": 2.5e-9 * n_t, **(UNIFORM if kind == "u" else {})}
     sets = [f"{k}={v!r}" for k, v in overrides.items()] + [f"time.t_end={t_end}", "output.vtk=false"] + extra
     return load_case(ROOT / "cases" / "paper" / file, sets)
 

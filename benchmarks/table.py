@@ -3,10 +3,9 @@
     python -m benchmarks.table            # rewrite the block between the page's markers
     python -m benchmarks.table --check    # exit 1 if the page does not show what the CSVs hold
 
-For each scene of benchmarks/results.csv the newest row (the CSV is appended to, so the last
-row of a scene is its newest measurement); then the newest row of benchmarks/s100u-to-1s.csv
-(S100u run to t = 1 s with the settings of its command in docs/performance.md); then the
-performance targets, each with what the rows above measure. Standard library only, so the
+For each scene of benchmarks/results.csv and each thread count it ran with, the newest row (the
+CSV is appended to, so the last such row is the newest measurement); then the performance
+targets, each with what the rows above measure. Standard library only, so the
 check runs in the tests without the solver.
 
 What each scene is belongs here and in docs/performance.md, not in the solver's code.
@@ -21,7 +20,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results.csv"
-LONG_RUN = ROOT / "benchmarks" / "s100u-to-1s.csv"
 PAGE = ROOT / "docs" / "performance.md"
 START, END = "<!-- benchmark-table:start -->", "<!-- benchmark-table:end -->"
 
@@ -52,19 +50,13 @@ def describe(scene: str) -> str:
     return f"{what}; {settings.strip()}" if settings.strip() else what
 
 
-def newest_rows(path: Path) -> dict[str, dict]:
-    """The last row of each scene, in the order the scenes first appear."""
-    rows: dict[str, dict] = {}
+def newest_rows(path: Path) -> dict[tuple[str, str], dict]:
+    """The last row of each (scene, threads), in the order they first appear."""
+    rows: dict[tuple[str, str], dict] = {}
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
-            rows[row["scene"]] = row
+            rows[(row["scene"], threads(row))] = row
     return rows
-
-
-def last_row(path: Path) -> dict | None:
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    return rows[-1] if rows else None
 
 
 def number(text: str) -> str:
@@ -126,9 +118,10 @@ def table(lines: list[str]) -> list[str]:
     return ["| " + " | ".join(HEADER) + " |", "|" + " --- |" * len(HEADER), *lines]
 
 
-def targets(rows: dict[str, dict], long_run: dict | None) -> list[str]:
-    """The performance targets (one core of the benchmark machine) against the rows that measure them."""
+def targets(by_threads: dict[tuple[str, str], dict]) -> list[str]:
+    """The performance targets against the rows that measure them: one core unless a target says two."""
     out = []
+    rows = {scene: row for (scene, count), row in by_threads.items() if count == "1"}
 
     def walls(scene):
         return float(rows[scene]["wall_s"])
@@ -145,30 +138,30 @@ def targets(rows: dict[str, dict], long_run: dict | None) -> list[str]:
     if "S8u" in rows and rows["S8u"].get("numpy_ms"):
         row = rows["S8u"]
         yardstick = float(row["numpy_ms"]) * int(row["newton_its"]) / 1e3
-        line("S8u < one numpy all-pairs evaluation x its Newton iterations",
-             f"{number(row['wall_s'])} s < {number(row['numpy_ms'])} ms x {count(row['newton_its'])} "
-             f"= {number(str(yardstick))} s", walls("S8u") < yardstick)
-    if long_run is not None:
-        met = (long_run["status"] == "finished" and float(long_run["wall_s"]) <= 300
-               and float(long_run["peak_mb"]) <= 2048)
-        line("S100u to t = 1 s in <= 300 s and <= 2 GB (the settings of its command)",
-             f"{number(long_run['wall_s'])} s, {count(long_run['peak_mb'])} MB", met)
+        line("S8u <= 0.1 x one numpy all-pairs evaluation x its Newton iterations",
+             f"{number(row['wall_s'])} s against 0.1 x {number(row['numpy_ms'])} ms x {count(row['newton_its'])} "
+             f"= {number(str(0.1 * yardstick))} s", walls("S8u") <= 0.1 * yardstick)
+    for scene in ("S100u", "S100ul"):
+        one, two = rows.get(scene), by_threads.get((scene, "2"))
+        if one is not None:
+            met = one["status"] == "finished" and float(one["wall_s"]) <= 300 and float(one["peak_mb"]) <= 1229
+            line(f"{scene} from rest to t = 1 s with no solver or time keys in <= 300 s and <= 1.2 GB",
+                 f"{status(one)}, {number(one['wall_s'])} s, {count(one['peak_mb'])} MB", met)
+        if one is not None and two is not None:
+            ratio = float(two["wall_s"]) / float(one["wall_s"])
+            line(f"{scene} on 2 threads <= 0.6 x on one", f"{ratio:.2g} x",
+                 two["status"] == "finished" and ratio <= 0.6)
     if not out:
         return []
     return ["| target | measured | |", "| --- | --- | --- |", *out]
 
 
-def render(results: Path = RESULTS, long_run: Path = LONG_RUN) -> str:
+def render(results: Path = RESULTS) -> str:
     """The block the page shows between its markers (without the markers)."""
     rows = newest_rows(results)
-    lines = [f"The newest row of each scene in `{results.relative_to(ROOT)}`:", "",
-             *table([scene_line(scene, describe(scene), row) for scene, row in rows.items()])]
-    last = last_row(long_run) if long_run.exists() else None
-    if last is not None:
-        lines += ["", f"S100u to t = 1 s with the settings of its command below (the newest row of "
-                      f"`{long_run.relative_to(ROOT)}`):", "",
-                  *table([scene_line(last["scene"], "100 threads, uniform charge, to t = 1 s", last)])]
-    goals = targets(rows, last)
+    lines = [f"The newest row of each scene and thread count in `{results.relative_to(ROOT)}`:", "",
+             *table([scene_line(scene, describe(scene), row) for (scene, _), row in rows.items()])]
+    goals = targets(rows)
     if goals:
         lines += ["", "Against the targets:", "", *goals]
     return "\n".join(lines)

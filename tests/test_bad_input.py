@@ -84,6 +84,8 @@ def valid_raw(draw):
         raw[section] = {name: draw(value_of(keys[name])) for name in chosen}
     # Cross-key checks: dt_min <= dt_initial <= dt_max, and slender edges.
     time = {k: raw.get("time", {}).get(k, SCHEMA["time"][k].default) for k in ("dt_min", "dt_initial", "dt_max")}
+    if time["dt_initial"] == "auto":
+        time["dt_initial"] = time["dt_min"]
     lo, mid, hi = sorted(time.values())
     if "time" in raw or (lo, mid, hi) != (time["dt_min"], time["dt_initial"], time["dt_max"]):
         raw.setdefault("time", {}).update(dt_min=lo, dt_initial=mid, dt_max=hi)

@@ -125,3 +125,12 @@ def test_docs_case_reference_is_generated_from_the_code():
 
     docs = Path(__file__).parent.parent / "docs" / "cases.md"
     assert docs.read_text() == case_reference(), "regenerate: python -m gossamer.apps.reference > docs/cases.md"
+
+
+def test_a_key_of_an_earlier_version_says_where_it_went():
+    with pytest.raises(CaseError) as error:
+        case_from_dict({"solver": {"line_search": "bt"}})
+    assert str(error.value) == ("<dict>: [solver.line_search] 'line_search' is no longer a key of [solver]. Fix: "
+                                "write it as the PETSc option [solver.petsc] snes_linesearch_type")
+    with pytest.raises(CaseError, match=r"\[time.grow_after\] .* the paper's rule is fixed"):
+        case_from_dict({"time": {"grow_after": 5}})

@@ -31,8 +31,8 @@ def solver_of(raw):
 def test_the_cheaper_ordering_is_chosen_unless_the_case_names_one():
     tip = {"threads": {"count": 8, "nodes": 40, "length": 0.5}, "charge": {"total": 2e-8, "distribution": "tip"},
            "air": {}, "field": {"model": "morley"}}
-    # Uniform charge: the lean preconditioner's LU, as PETSc's (else it is substructured, tests/test_substructure.py).
-    uniform = {**tip, "charge": {"total": 2e-8, "distribution": "uniform"}, "solver": {"lean_lu": "petsc"}}
+    # Uniform charge: the lean preconditioner's LU, PETSc's (a crowd of 51 DOFs is below the substructured LU's 150).
+    uniform = {**tip, "charge": {"total": 2e-8, "distribution": "uniform"}}
     for raw in (tip, uniform):
         solver = solver_of(raw)
         flops = solver.factor_flops

@@ -17,16 +17,19 @@ from gossamer import case_from_dict
 from gossamer.solve.assembler import Assembler
 from gossamer.drivers.simulation import Simulation
 from gossamer.testing import scene_for
+from gossamer.solve import newton
 from gossamer_plugins.coulomb.term import Coulomb
 from gossamer_plugins.rod.term import ElasticRod
 
 
-def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_free", fallback=True, max_cost=100.0):
+def raw_case(preconditioner="lean", distribution="uniform", jacobian="matrix_free", fallback="auto"):
     return {"threads": {"count": 3, "nodes": 30, "length": 0.5},
             "charge": {"total": 7.5e-9, "distribution": distribution}, "air": {}, "field": {"model": "morley"},
-            "time": {"t_end": 0.3},
-            "solver": {"ftol": 1e-10, "preconditioner": preconditioner, "fallback": fallback,
-                       "fallback_max_cost": max_cost},
+            # The same step rule with and without the fallback (without it, the automatic settings would take
+            # the rule of crowded starts: tests/test_settings.py).
+            "time": {"t_end": 0.3, "dt_initial": 1e-4, "controller": "paper"},
+            "solver": {"ftol": 1e-10, "preconditioner": preconditioner, "fallback": fallback, "max_iterations": 25,
+                       "divergence_factor": 0.0},
             "output": {"vtk": False, "progress": 0.0}, "plugins": {"coulomb": {"jacobian": jacobian}}}
 
 
@@ -55,7 +58,7 @@ def test_lean_preconditioner_leaves_out_exactly_the_near_pairs_between_threads(s
     assert exact.lean_keep is None                     # nothing to leave out without the action
 
 
-def run(preconditioner, squeeze_lean=False, fallback=True, spacing=None):
+def run(preconditioner, squeeze_lean=False, fallback="auto", spacing=None):
     raw = raw_case(preconditioner, fallback=fallback)
     if spacing is not None:
         raw["threads"]["spacing"] = spacing
@@ -130,7 +133,7 @@ def test_a_lean_mask_of_the_wrong_length_is_a_plugin_error():
         Assembler(scene, [ElasticRod(scene), term])
 
 
-def test_fallback_stops_where_the_full_lu_costs_more_than_fallback_max_cost_lean_ones():
+def test_fallback_stops_where_the_full_lu_costs_more_than_fallback_max_cost_lean_ones(monkeypatch):
     sim = Simulation(case_from_dict(raw_case()), echo=False)
     sim.solver.full_snes()
     work = sim.solver.factor_work
@@ -140,8 +143,9 @@ def test_fallback_stops_where_the_full_lu_costs_more_than_fallback_max_cost_lean
         sim.solver.fallback_max_cost = max_cost
         assert sim.solver.fallback_pays is pays
 
-    raw = raw_case(max_cost=0.5 * ratio)
+    raw = raw_case()
     raw["time"].update({"dt_initial": 1e-4, "dt_min": 5e-5})        # one rejection ends the run
+    monkeypatch.setattr(newton, "FALLBACK_MAX_COST", 0.5 * ratio)
     sim = Simulation(case_from_dict(raw), echo=False)
     sim.solver.snes.getKSP().setTolerances(max_it=1)                 # every lean solve fails
     summary = sim.run()

@@ -14,6 +14,7 @@ import pytest
 
 from gossamer import PluginError, case_from_dict
 from gossamer.solve.assembler import Assembler
+from gossamer.solve import newton
 from gossamer.solve.ring import RingPreconditioner
 from gossamer.core.scene import thread_frames, thread_layout
 from gossamer.drivers.simulation import Simulation
@@ -120,16 +121,16 @@ def test_a_term_without_ring_rows_is_a_plugin_error():
         ring.build(values, q)
 
 
-def raw_case(preconditioner, ring_max_linear=10.0):
+def raw_case(preconditioner):
     return {"threads": {"count": 4, "nodes": 20, "length": 0.5},
             "charge": {"total": 1e-8, "distribution": "uniform"}, "air": {}, "field": {"model": "morley"},
             "time": {"t_end": 0.05},
-            "solver": {"ftol": 1e-10, "preconditioner": preconditioner, "ring_max_linear": ring_max_linear},
+            "solver": {"ftol": 1e-10, "preconditioner": preconditioner},
             "output": {"vtk": False, "progress": 0.0}, "plugins": {"coulomb": {"jacobian": "matrix_free"}}}
 
 
-def run(preconditioner, **given):
-    sim = Simulation(case_from_dict(raw_case(preconditioner, **given)), echo=False)
+def run(preconditioner):
+    sim = Simulation(case_from_dict(raw_case(preconditioner)), echo=False)
     summary = sim.run()
     assert summary["status"] == "finished", summary["message"]
     return sim, summary
@@ -146,8 +147,9 @@ def test_ring_and_lean_runs_reach_the_same_states():
     assert ring["linear_iterations"] < lean["linear_iterations"]
 
 
-def test_the_run_leaves_the_ring_for_the_lean_lu_for_good():
-    sim, summary = run("ring", ring_max_linear=0.5)         # one GMRES per Newton iteration is too many
+def test_the_run_leaves_the_ring_for_the_lean_lu_for_good(monkeypatch):
+    monkeypatch.setattr(newton, "RING_MAX_LINEAR", 0.5)     # one GMRES per Newton iteration is too many
+    sim, summary = run("ring")
     assert not sim.solver.ring_active and sim.solver.snes_ring is not None
     assert sim.solver.options_ring["ksp_max_it"] == "2"                # GMRES on the ring: ceil(3 x 0.5)
     lean_sim, _ = run("lean")
@@ -172,8 +174,9 @@ def test_a_fixed_thread_dof_refuses_the_ring_by_name(tmp_path):
     assert not (tmp_path / "out").exists()                  # refused before anything is written
 
 
-def test_a_solve_the_ring_cannot_carry_goes_on_with_the_lean_lu():
-    sim = Simulation(case_from_dict(raw_case("ring", ring_max_linear=1.0)), echo=False)
+def test_a_solve_the_ring_cannot_carry_goes_on_with_the_lean_lu(monkeypatch):
+    monkeypatch.setattr(newton, "RING_MAX_LINEAR", 1.0)
+    sim = Simulation(case_from_dict(raw_case("ring")), echo=False)
     sim.solver.ring.solve = lambda r: r.copy()              # no preconditioning: GMRES stops at its cap of 3
     first, _ = sim.integrator.advance(1.0)
     assert first.accepted and first.linear_iterations >= 3 and not sim.solver.ring_active
@@ -184,7 +187,7 @@ def test_a_solve_the_ring_cannot_carry_goes_on_with_the_lean_lu():
     assert np.max(np.abs(sim.integrator.q[:n3] - lean_sim.integrator.q[:n3])) < 1e-6
 
 
-def test_a_run_resumed_after_it_left_the_ring_stays_off_it(tmp_path):
+def test_a_run_resumed_after_it_left_the_ring_stays_off_it(tmp_path, monkeypatch):
     # The checkpoint carries the choice: resumed, the run is the uninterrupted one bit for bit (on the ring
     # again, its first solve would differ).
     from gossamer import hookimpl
@@ -199,7 +202,8 @@ def test_a_run_resumed_after_it_left_the_ring_stays_off_it(tmp_path):
             if event.t > 0.02:
                 raise Killed
 
-    raw = raw_case("ring", ring_max_linear=0.5)
+    monkeypatch.setattr(newton, "RING_MAX_LINEAR", 0.5)
+    raw = raw_case("ring")
     raw["output"].update({"every": 0.01})
 
     def simulate(out, resume=False, kill=False):

@@ -30,7 +30,7 @@ def test_options_petsc_refuses_are_a_case_error_naming_the_section():
 
 def test_case_options_reach_petsc_and_do_not_leak_into_the_next_case():
     PETSc = init_petsc()
-    raw = {**SMALL, "solver": {"line_search": "bt", "petsc": {"ksp": {"type": "gmres"}, "pc_type": "ilu"}}}
+    raw = {**SMALL, "solver": {"petsc": {"snes_linesearch_type": "bt", "ksp": {"type": "gmres"}, "pc_type": "ilu"}}}
     first = Simulation(case_from_dict(raw), echo=False)
     ksp = first.solver.snes.getKSP()
     assert ksp.getType() == "gmres" and ksp.getPC().getType() == "ilu"
@@ -65,7 +65,8 @@ def test_backtracking_takes_each_jacobian_from_the_residual_evaluation_at_the_sa
     raw = {**SMALL, "charge": {"total": 1e-9, "distribution": "tip"}, "field": {"model": "morley"}}
     states = {}
     for line_search in ("basic", "bt"):
-        sim = Simulation(case_from_dict({**raw, "solver": {"line_search": line_search}}), echo=False)
+        sim = Simulation(case_from_dict({**raw, "solver": {"petsc": {"snes_linesearch_type": line_search}}}),
+                         echo=False)
         calls = {"residual": 0, "residual_and_jacobian": 0}
         for name in calls:
             method = getattr(sim.assembler, name)

@@ -7,6 +7,8 @@ matrices' condition numbers here (below 1e4) leave round-off near 1e-12.
 
 from __future__ import annotations
 
+from unittest import mock
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -14,6 +16,7 @@ import scipy.sparse.linalg as sla
 
 from gossamer import case_from_dict
 from gossamer.drivers.simulation import Simulation
+from gossamer.solve import newton
 from gossamer.solve.substructure import SubstructuredLU, thread_band_keys
 
 
@@ -118,8 +121,8 @@ def test_a_zero_pivot_fails_the_factorisation_and_solves_to_nan():
     assert lu.factor(values) and np.all(np.isfinite(lu.solve(np.ones(n))))
 
 
-def uniform_case(lean_lu, petsc=None):
-    solver = {"ftol": 1e-10, "lean_lu": lean_lu} | ({"petsc": petsc} if petsc else {})
+def uniform_case(petsc=None):
+    solver = {"ftol": 1e-10} | ({"petsc": petsc} if petsc else {})
     return case_from_dict({"threads": {"count": 4, "nodes": 20, "length": 0.5},
                            "charge": {"total": 1e-8, "distribution": "uniform"}, "air": {},
                            "field": {"model": "morley"}, "time": {"t_end": 0.2}, "solver": solver,
@@ -127,8 +130,16 @@ def uniform_case(lean_lu, petsc=None):
                            "plugins": {"coulomb": {"jacobian": "matrix_free"}}})
 
 
+def lean_simulation(kind, petsc=None):
+    """substructured: the lean LU substructured however small its crowd; petsc: PETSc's LU (a pc_ option given)."""
+    if kind == "petsc":
+        return Simulation(uniform_case({"pc_factor_shift_type": "inblocks", **(petsc or {})}), echo=False)
+    with mock.patch.object(newton, "SUBSTRUCTURED_FROM", 0):
+        return Simulation(uniform_case(petsc), echo=False)
+
+
 def test_the_lean_preconditioner_of_a_scene_is_solved_exactly():
-    sim = Simulation(uniform_case("substructured"), echo=False)
+    sim = lean_simulation("substructured")
     solver, assembler = sim.solver, sim.assembler
     assert solver.lean_lu is not None and solver.P_lean is None, solver.lean_lu_note
     assert solver.snes.getKSP().getPC().getType() == "python"     # GMRES's preconditioner: the lean LU's solve
@@ -149,7 +160,7 @@ def test_the_lean_preconditioner_of_a_scene_is_solved_exactly():
 def test_substructured_and_petsc_lean_lu_take_the_same_steps():
     runs = {}
     for lean_lu in ("substructured", "petsc"):
-        sim = Simulation(uniform_case(lean_lu), echo=False)
+        sim = lean_simulation(lean_lu)
         summary = sim.run()
         assert summary["status"] == "finished", summary["message"]
         runs[lean_lu] = (sim, summary)
@@ -157,7 +168,8 @@ def test_substructured_and_petsc_lean_lu_take_the_same_steps():
     assert sub_sim.solver.lean_lu is not None and petsc_sim.solver.lean_lu is None
     assert petsc_sim.solver.P_lean is not None
     assert "lean preconditioner: substructured LU (4 thread bands" in sub_sim.describe()
-    assert 'lean preconditioner: PETSc\'s sparse LU (not substructured: lean_lu = "petsc")' in petsc_sim.describe()
+    assert "lean preconditioner: PETSc's sparse LU (not substructured: PETSc options pc_factor_shift_type given)" \
+        in petsc_sim.describe()
     for key in ("steps", "rejected_steps", "newton_iterations"):
         assert sub[key] == petsc[key], key
     # Rounding may move a GMRES iteration or two between the two exact LUs.
@@ -168,13 +180,13 @@ def test_substructured_and_petsc_lean_lu_take_the_same_steps():
 
 
 def test_petsc_options_for_the_preconditioner_keep_petscs_lu():
-    sim = Simulation(uniform_case("substructured", petsc={"pc_factor_mat_ordering_type": "rcm"}), echo=False)
+    sim = lean_simulation("substructured", petsc={"pc_factor_mat_ordering_type": "rcm"})
     assert sim.solver.lean_lu is None and sim.solver.P_lean is not None
     assert "PETSc options pc_factor_mat_ordering_type given" in sim.describe()
 
 
 def test_a_failed_factorisation_falls_back_to_the_full_lu_and_says_why():
-    sim = Simulation(uniform_case("substructured"), echo=False)
+    sim = lean_simulation("substructured")
     lu = sim.solver.lean_lu
     real_factor, calls = lu.factor, []
 
@@ -195,7 +207,7 @@ def test_a_failed_factorisation_falls_back_to_the_full_lu_and_says_why():
 
 
 def test_auto_substructures_a_large_crowd_only():
-    small = Simulation(uniform_case("auto"), echo=False)            # 4 threads: an interface of 27 DOFs
+    small = Simulation(uniform_case(), echo=False)            # 4 threads: an interface of 27 DOFs
     assert small.solver.lean_lu is None and small.solver.P_lean is not None
     assert "an interface of 27 DOFs, below 150" in small.describe()
     raw = {"threads": {"count": 32, "nodes": 10, "length": 0.5}, "charge": {"total": 8e-8, "distribution": "uniform"},

@@ -32,6 +32,7 @@ class Key:
     check: Callable[[Any], str | None] | None = None
     choices: tuple[str, ...] = ()
     plausible: tuple[float, float] | None = None  # |value| outside it is a unit slip, not physics
+    auto: bool = False  # "auto" (the default) lets the run choose from its scene (gossamer.drivers.settings)
 
 
 def positive(value):
@@ -103,45 +104,37 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "time": {
         "t_end": Key("float", 1.0, "s", "simulated time", positive),
-        "dt_initial": Key("float", 1.0e-4, "s", "first time step", positive),
+        "dt_initial": Key("float", "auto", "s", "first time step; auto: from the start's Coulomb stiffness where "
+                          "the first step runs on the lean preconditioner, else 1e-4 s", positive, auto=True),
         "dt_max": Key("float", 0.1, "s", "largest time step (the paper's cap)", positive),
         "dt_min": Key("float", 1.0e-12, "s", "smallest time step before the run gives up", positive),
-        "controller": Key("str", "paper", "-", "step-size rule", None, ("paper", "newton")),
-        "grow_after": Key("int", 10, "-", "paper rule: good steps before dt grows", at_least(1)),
-        "factor": Key("float", 10.0, "-", "paper rule: factor dt shrinks and grows by", at_least(1.0001)),
-        "target_iterations": Key("int", 4, "-", "newton rule: Newton iterations aimed for per step", at_least(1)),
-        "target_linear_iterations": Key("int", 0, "-", "newton rule: GMRES iterations aimed for per Newton "
-                                        "iteration (0: not counted)", non_negative),
-        "target_linear_until": Key("float", 0.0, "s", "newton rule: simulated time after which the GMRES "
-                                   "iterations no longer count (0: they count to the end)", non_negative),
+        "controller": Key("str", "auto", "-", "step-size rule: paper (x10 after 10 good steps, /10 on a failure), "
+                          "newton (by the Newton and GMRES iterations per step), auto (newton for a crowded "
+                          "Newton-Krylov start, else paper)", None, ("auto", "paper", "newton")),
         "mode": Key("str", "march", "-", "march: time steps to t_end; terminal: solve for the steady terminal "
                     "state in the far field directly ([terminal], docs/terminal.md)", None, ("march", "terminal")),
     },
     "solver": {
-        "ftol": Key("float", 1.0e-8, "-", "residual tolerance relative to the reference force (spider weight)", positive),
+        "ftol": Key("float", "auto", "-", "residual tolerance relative to the reference force (spider weight); "
+                    "auto: 1e-8, or 1e-5 (docs/accuracy.md: the same errors to two digits) where a Newton-Krylov "
+                    "scene is too large for the full LU", positive, auto=True),
         "reference_force": Key("float", 0.0, "N", "force scale of the residual; 0: weight of the free mass", non_negative),
-        "stol": Key("float", 1.0e-12, "-", "update tolerance relative to the thread length", positive),
-        "max_iterations": Key("int", 25, "-", "Newton iterations before a step is rejected", at_least(1)),
-        "divergence_factor": Key("float", 0.0, "-", "reject a step as soon as a Newton iteration after the second "
+        "stol": Key("float", "auto", "-", "update tolerance relative to max(l_t, the largest coordinate); auto: "
+                    "1e-4 ftol", positive, auto=True),
+        "max_iterations": Key("int", "auto", "-", "Newton iterations before a step is rejected (auto: 12 for a "
+                              "crowded start, else 25)", at_least(1), auto=True),
+        "divergence_factor": Key("float", "auto", "-", "reject a step as soon as a Newton iteration after the second "
                                  "multiplies the residual's max-norm by more than this while it is above a "
-                                 "hundredth of the step's first (0: never)", non_negative),
+                                 "hundredth of the step's first (0: never; auto: 10 for a crowded start, else 0)",
+                                 non_negative, auto=True),
         "preconditioner": Key("str", "lean", "-", "Newton-Krylov only: lean leaves the near pairs between "
                               "threads out of the LU (the operator keeps them); full keeps them; ring starts on "
                               "the block-circulant ring preconditioner (exact while the threads keep their start "
                               "polygon's symmetry) and goes on with lean", None, ("lean", "full", "ring")),
-        "lean_lu": Key("str", "auto", "-", "lean preconditioner's factorisation: substructured factors each "
-                       "thread as a band and the spider's crowd as one dense block (gossamer.solve.substructure) where "
-                       "the pattern allows and no pc_ PETSc option is given, else PETSc's sparse LU; auto: "
-                       "substructured from a crowd of 150 DOFs (a few dozen threads and more), PETSc's LU below; petsc: always "
-                       "PETSc's sparse LU", None, ("auto", "substructured", "petsc")),
-        "ring_max_linear": Key("float", 10.0, "-", "ring: leave it for the lean LU after a solve with more GMRES "
-                               "iterations per Newton iteration than this, or one whose GMRES needs more than 3 "
-                               "times this for one Newton system (that solve goes on with the lean LU)", positive),
-        "fallback": Key("bool", True, "-", "lean: solve a run's first step on the full LU and go on with it where "
-                        "GMRES fails on the lean one; false: lean always, a failed solve rejects the step"),
-        "fallback_max_cost": Key("float", 100.0, "-", "fallback: after the first step, solves fall back only while "
-                                 "the full LU's counted factorisation work is at most this many lean ones", positive),
-        "line_search": Key("str", "basic", "-", "PETSc line search type (basic: full Newton steps, as the paper)", None, ("bt", "basic", "l2", "cp")),
+        "fallback": Key("bool", "auto", "-", "lean: solve a run's first step on the full LU and go on with it where "
+                        "GMRES fails on the lean one; false: lean always, a failed solve rejects the step; auto: "
+                        "true up to 1,500 charged nodes, where the full LU costs up to about 100 lean ones",
+                        auto=True),
         "predictor": Key("str", "edge_lengths", "-", "initial Newton guess: old state plus dt*velocity with each "
                          "edge put back to its old length (edge_lengths), without that (velocity), or the old state (previous)",
                          None, ("velocity", "previous", "edge_lengths")),
@@ -176,6 +169,20 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "extra": Key("strs", [], "-", "force terms to add by name besides those the scene selects"),
         "disable": Key("strs", [], "-", "force terms to leave out by name"),
     },
+}
+
+# Keys of earlier versions: a case that gives one is told where it went.
+REMOVED = {
+    ("time", "grow_after"): "the paper's rule is fixed (x10 after 10 good steps); remove the key",
+    ("time", "factor"): "the paper's rule is fixed (x10 after 10 good steps); remove the key",
+    ("time", "target_iterations"): "the automatic settings choose the newton rule's targets; remove the key",
+    ("time", "target_linear_iterations"): "the automatic settings choose the newton rule's targets; remove the key",
+    ("time", "target_linear_until"): "the automatic settings choose the newton rule's targets; remove the key",
+    ("solver", "lean_lu"): "remove it: the lean LU is substructured where that pays; a pc_ option in "
+                           "[solver.petsc] (e.g. pc_factor_mat_ordering_type) keeps PETSc's LU",
+    ("solver", "ring_max_linear"): "remove it: the ring's limit is fixed (10 GMRES iterations per Newton iteration)",
+    ("solver", "fallback_max_cost"): "remove it: fallbacks stop where the full LU costs over 100 lean ones",
+    ("solver", "line_search"): "write it as the PETSc option [solver.petsc] snes_linesearch_type",
 }
 
 ALWAYS_PRESENT = ("spider", "threads", "gravity", "time", "solver", "output", "terminal", "constraints", "plugins")
@@ -277,6 +284,8 @@ def coerce(source: str, where: str, spec: Key, value: Any) -> Any:
         raise CaseError(source, where, f"expected {what}, got {value!r}",
                         f"set it to {what} in {spec.unit}" if spec.unit != "-" else f"set it to {what}")
 
+    if spec.auto and value == "auto":
+        return value
     if spec.kind == "float":
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             refuse("a number")
@@ -335,6 +344,9 @@ def validate(raw: dict[str, Any], source: str = "<case>") -> dict[str, Any]:
                 if (section,) in OPEN_TABLES or (section, name) in OPEN_TABLES:
                     out[name] = copy.deepcopy(value)
                     continue
+                if (section, name) in REMOVED:
+                    raise CaseError(source, where, f"'{name}' is no longer a key of [{section}]",
+                                    REMOVED[(section, name)])
                 raise CaseError(source, where, f"unknown key '{name}' in [{section}]", suggest(name, keys))
             out[name] = coerce(source, where, keys[name], value)
         for name, spec in keys.items():
@@ -347,7 +359,8 @@ def validate(raw: dict[str, Any], source: str = "<case>") -> dict[str, Any]:
 def check_consistency(data: dict[str, Any], source: str) -> None:
     """Checks that involve more than one key."""
     time = data["time"]
-    if not time["dt_min"] <= time["dt_initial"] <= time["dt_max"]:
+    dt_initial = time["dt_min"] if time["dt_initial"] == "auto" else time["dt_initial"]
+    if not time["dt_min"] <= dt_initial <= time["dt_max"]:
         raise CaseError(source, "time", "dt_min <= dt_initial <= dt_max does not hold",
                         f"choose dt_initial between dt_min={time['dt_min']:g} and dt_max={time['dt_max']:g}")
     threads = data["threads"]

@@ -28,6 +28,7 @@ from gossamer.core.scene import build_scene
 from gossamer.solve.newton import NewtonSolver
 from gossamer.solve.stepping import Integrator, StepFailure
 from gossamer.core.threads import settle_threads
+from gossamer.drivers.settings import automatic_settings
 from gossamer.core.vector_width import describe_width, settle_vector_width, wide_vectors
 
 
@@ -123,9 +124,10 @@ class Simulation:
 
             check_terms(self.terms, case)
         self.assembler = Assembler(self.scene, self.terms)
-        self.solver = NewtonSolver(self.assembler, case["solver"])
+        self.settings = automatic_settings(case, self.scene, self.assembler)
+        self.solver = NewtonSolver(self.assembler, self.settings.solver)
         self.integrator = Integrator(self.scene, self.assembler, self.solver, self.terms,
-                                     case["time"], case["solver"]["predictor"])
+                                     self.settings.time, self.settings.solver["predictor"])
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.echo = echo
         self.observers = self.manager.hook.gossamer_step_done.get_hookimpls()
@@ -149,6 +151,7 @@ class Simulation:
         lines.extend(f"{term.name}: {note}" for term in self.terms if isinstance(term, MatrixFreeTerm) and (note := term.method_note()))
         lines.append(f"compiled kernels' vectors: {describe_width()}")
         lines.append(f"compiled kernels' threads: {self.threads} ({self.threads_why})")
+        lines.extend(f"automatic {note}" for note in self.settings.notes())
         return "\n".join(lines)
 
     def current_context(self, dt: float) -> StepContext:
@@ -290,6 +293,7 @@ class Simulation:
             "left_out": self.left_out,
             "wide_vectors": wide_vectors(),
             "threads": self.threads,
+            "automatic": {key: value for key, (value, _) in self.settings.chosen.items()},
             "t_end": integ.t,
             "t_end_requested": t_end,
             **p.stats,

@@ -15,7 +15,7 @@ solver, dt growing geometrically by switched evolution relaxation,
     dt_{k+1} = dt_k * clip(max(r_{k-1}/r_k, g_k), 1/2, growth_max),  capped at dt_max (s)
 
 with r_k the scaled steady residual |F(q_k, v = V_k)|_inf / F_ref, g_k = 2 if
-Newton needed at most ``time.target_iterations`` iterations (else 1), and dt/4
+Newton needed at most the newton rule's target of iterations (else 1), and dt/4
 after a failed Newton solve. The first step is ``time.dt_initial``, as in a
 march: the first milliseconds (tips 100 um apart repel violently) must be
 followed closely, or the threads can fold into a hairpin, which is a steady
@@ -53,7 +53,7 @@ from gossamer.core.vector_width import wide_vectors
 
 ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
 # (or a tenth of the largest mismatch since it left: the unstable motion is over)
-EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved in <= time.target_iterations iterations
+EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
 
 
@@ -156,9 +156,9 @@ class TerminalSolver:
         self.sim = simulation
         self.scene, self.assembler, self.integ = simulation.scene, simulation.assembler, simulation.integrator
         self.config = simulation.case["terminal"]
-        self.dt_min = simulation.case["time"]["dt_min"]
-        self.easy_iterations = simulation.case["time"]["target_iterations"]
-        self.ftol = simulation.case["solver"]["ftol"]
+        self.dt_min = simulation.settings.time["dt_min"]
+        self.easy_iterations = simulation.settings.time["target_iterations"]
+        self.ftol = simulation.settings.solver["ftol"]
         self.anchor = self.scene.q0[:3].copy()
         case, th = simulation.case, simulation.case["threads"]
         self.v_floor = 1e-6 * self.scene.reference_force / (case["air"]["viscosity"] * th["count"] * th["length"])
@@ -204,7 +204,7 @@ class TerminalSolver:
         """
         integ, cfg, res = self.integ, self.config, TerminalResult()
         tol = cfg["tolerance"]
-        dt = self.sim.case["time"]["dt_initial"]
+        dt = self.sim.settings.time["dt_initial"]
         dt_cap, t_release, peak = math.inf, 0.0, 0.0
         r_prev = None
         V_prev = integ.v[:3].copy()
@@ -444,6 +444,7 @@ def run_terminal(sim) -> dict:
         "left_out": sim.left_out,
         "wide_vectors": wide_vectors(),
         "threads": sim.threads,
+        "automatic": {key: value for key, (value, _) in sim.settings.chosen.items()},
         "t_end": integ.t,
         "t_end_requested": None,
         **stats,

@@ -15,13 +15,13 @@ with the LU of a lean share of the COO part by default: the entries that
 terms mark with ``lean_dropped`` (Coulomb's near pairs between threads) stay
 in the operator but leave the LU. With ``solver.fallback`` a run's first step
 and any solve whose GMRES fails on the lean LU go on with the full one, the
-latter while the full LU costs at most ``solver.fallback_max_cost`` lean ones.
+latter while the full LU costs at most ``FALLBACK_MAX_COST`` lean ones.
 ``solver.preconditioner = "ring"`` starts a run on the ring preconditioner
 (``gossamer.solve.ring``: block-circulant over the threads, exact while the
 threads stand on their start polygon) and leaves it for the lean LU for
 good at the first solve whose GMRES fails on it (at most 3
-``solver.ring_max_linear`` iterations per Newton system) or needs more than
-``ring_max_linear`` iterations per Newton iteration.
+``RING_MAX_LINEAR`` iterations per Newton system) or needs more than
+``RING_MAX_LINEAR`` iterations per Newton iteration.
 
 PETSc options come from ``[solver.petsc]`` (nested tables are joined with
 ``_``) and from the command line under the prefix ``gossamer_``; the command
@@ -45,11 +45,17 @@ PREFIX = "gossamer_"
 ACTION_SHARE = 0.1  # the matrix-free action's accepted relative error, as a share of GMRES's rtol
 FUSED_LINE_SEARCHES = ("basic", "bt")  # the Jacobian is wanted at the last point the line search evaluates
 ORDERINGS = ("nd", "rcm")  # LU orderings tried on each pattern (see NewtonSolver.cheapest_ordering)
-# lean_lu = "auto" substructures the lean LU from an interface of this many DOFs (gossamer.solve.substructure):
-# below, PETSc's LU of the small dense crowd costs less than the python preconditioner's calls
+# The lean LU is substructured from an interface of this many DOFs (gossamer.solve.substructure): below,
+# PETSc's LU of the small dense crowd costs less than the python preconditioner's calls
 # (benchmarks/thresholds.md).
 SUBSTRUCTURED_FROM = 150
-RING_GMRES_CAP = 3.0  # ring: GMRES iterations per Newton system at most, in units of ring_max_linear
+# After the first step, solves fall back to the full LU only while its counted work is at most this many lean
+# ones: beyond, rejecting the step is as fast or faster (benchmarks/thresholds.md).
+FALLBACK_MAX_COST = 100.0
+# The ring is left for the lean LU after a solve with more GMRES iterations per Newton iteration than this.
+RING_MAX_LINEAR = 10.0
+LINE_SEARCH = "basic"  # full Newton steps, the paper's Algorithm 1; [solver.petsc] snes_linesearch_type changes it
+RING_GMRES_CAP = 3.0  # ring: GMRES iterations per Newton system at most, in units of RING_MAX_LINEAR
 # divergence_factor: growth counts only while the residual is above this share of the step's first. Below,
 # a tenfold growth is the tail of inexact linear solves near the tolerance, not a departure from Newton's
 # basin (benchmarks/thresholds.md).
@@ -160,26 +166,23 @@ class NewtonSolver:
             rows, cols = assembler.coo_rows[self.lean_index], assembler.coo_cols[self.lean_index]
             pc_given = [name for name in [*self.given, *PETSc.Options().getAll()]
                         if name.removeprefix(PREFIX).startswith("pc_")]
-            if solver_config["lean_lu"] == "petsc":
-                self.lean_lu_note = 'lean_lu = "petsc"'
-            elif pc_given:
+            if pc_given:
                 self.lean_lu_note = f"PETSc options {', '.join(sorted(set(pc_given)))} given"
             else:
                 thread, key = thread_band_keys(assembler.scene, assembler.free)
                 self.lean_lu, self.lean_lu_note = SubstructuredLU.plan(n, rows, cols, thread, key,
                                                                        source=self.lean_index)
                 small = self.lean_lu is not None and self.lean_lu.n_interface < SUBSTRUCTURED_FROM
-                if small and solver_config["lean_lu"] == "auto":
+                if small:
                     self.lean_lu_note = (f"an interface of {self.lean_lu.n_interface} DOFs, below "
                                          f"{SUBSTRUCTURED_FROM}, where PETSc's LU is as fast")
                     self.lean_lu = None
             if self.lean_lu is None:
                 self.P_lean = self.coo_matrix(rows, cols)
         self.fallback = solver_config["fallback"]
-        self.fallback_max_cost = solver_config["fallback_max_cost"]
+        self.fallback_max_cost = FALLBACK_MAX_COST
         self.factor_work = {}  # "lean"/"full": counted LU multiply-adds of the ordering taken (if counted)
-        self.line_search = solver_config["line_search"]
-        self.ring_max_linear = solver_config["ring_max_linear"]
+        self.ring_max_linear = RING_MAX_LINEAR
         self.has_lean = self.P_lean is not None or self.lean_lu is not None
         self.lean_active = self.has_lean
         self.snes, self.options = self.build_snes(self.J if self.P_lean is None else self.P_lean, lean=self.has_lean)
@@ -206,7 +209,7 @@ class NewtonSolver:
         """Whether a failed lean solve after the first step may go on with the full LU.
 
         Only while the full factorisation's counted work is at most
-        ``fallback_max_cost`` lean ones: beyond that, rejecting the step is as
+        ``FALLBACK_MAX_COST`` lean ones: beyond that, rejecting the step is as
         fast or faster than solving on the full LU (benchmarks/thresholds.md).
         Unknown (orderings given by hand, full LU not yet built) counts as
         paying.
@@ -247,7 +250,7 @@ class NewtonSolver:
         snes.setConvergenceTest(self._converged)
         defaults = {
             "snes_type": "newtonls",
-            "snes_linesearch_type": self.line_search,
+            "snes_linesearch_type": LINE_SEARCH,
             "snes_max_it": str(self.max_iterations),
             "snes_max_funcs": str(100 * self.max_iterations),
             "ksp_type": "preonly",

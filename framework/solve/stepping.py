@@ -16,11 +16,12 @@ from gossamer.core.force_term import StepContext
 
 
 class PaperController:
-    """The paper's rule: dt / factor on failure; dt * factor after ``grow_after`` good steps."""
+    """The paper's rule (Sec. II B): dt / 10 on failure; dt x 10 after 10 good steps, at most dt_max."""
+
+    factor = 10.0
+    grow_after = 10
 
     def __init__(self, time_config: dict):
-        self.factor = time_config["factor"]
-        self.grow_after = time_config["grow_after"]
         self.dt_max = time_config["dt_max"]
         self.good_steps = 0
 

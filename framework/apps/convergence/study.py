@@ -325,8 +325,9 @@ class Study:
         return {"time.dt_initial": dt, "time.dt_max": dt, **more}
 
     def adaptive(self, dt_max, **more):
-        dt_initial = min(self.data["time"]["dt_initial"], dt_max)
-        return {"time.dt_initial": dt_initial, "time.dt_max": dt_max, "time.controller": "paper", **more}
+        given = self.data["time"]["dt_initial"]
+        first = {} if given == "auto" else {"time.dt_initial": min(given, dt_max)}
+        return {**first, "time.dt_max": dt_max, "time.controller": "paper", **more}
 
     def plan(self) -> list[tuple[str, str, float | str, dict, str]]:
         """(study, setting, value, overrides, reference kind) for every run, in order."""
