@@ -32,8 +32,11 @@ Scene and DOF layout (``Scene``, built by ``build_scene``):
 Errors: ``GossamerError`` and its kinds ``CaseError`` (a refused case),
 ``PluginError`` (a plugin breaks its contract), ``RunFailure`` (a run stops).
 
-Running: ``load_case``, ``case_from_dict``, ``Case``, ``Simulation``,
-``run_case``, ``StepEvent`` (the last three import PETSc, on first use only).
+Running (docs/python.md): ``run`` (a case to a ``Result``: case, summary,
+history, frames, final state), ``load`` (a run directory to a ``Result``),
+``sweep`` (a small campaign in this process), ``load_case``,
+``case_from_dict``, ``Case``; lower level ``Simulation``, ``run_case``,
+``StepEvent``. They import PETSc on first use only.
 
 Testing (``gossamer.testing``): ``check_term`` (finite-difference Jacobian and
 Taylor-rate check on straight, bent and twisted states), ``fd_check``,
@@ -56,10 +59,11 @@ __all__ = [
     "Case", "CaseError", "FieldModel", "ForceTerm", "GossamerError", "Key", "MatrixFreeTerm", "PluginError", "Registry",
     "RunFailure", "Scene", "Simulation", "StepContext", "StepEvent", "at_least", "build_registry",
     "build_scene", "case_from_dict", "hookimpl", "in_range", "load_case", "non_negative",
-    "plugin_manager", "positive", "run_case", "testing",
+    "plugin_manager", "positive", "run_case", "testing", "run", "load", "sweep", "Result",
 ]
 
-_LAZY = {"Simulation": "drivers.simulation", "run_case": "drivers.simulation", "StepEvent": "drivers.simulation"}
+_LAZY = {"Simulation": "drivers.simulation", "run_case": "drivers.simulation", "StepEvent": "drivers.simulation",
+         "run": "apps.api", "load": "apps.api", "sweep": "apps.api", "Result": "apps.api"}
 
 
 def __getattr__(name):

@@ -134,3 +134,11 @@ def test_a_key_of_an_earlier_version_says_where_it_went():
                                 "write it as the PETSc option [solver.petsc] snes_linesearch_type")
     with pytest.raises(CaseError, match=r"\[time.grow_after\] .* the paper's rule is fixed"):
         case_from_dict({"time": {"grow_after": 5}})
+
+
+def test_a_value_out_of_range_names_the_range_in_plain_words():
+    with pytest.raises(CaseError) as error:
+        case_from_dict({"threads": {"count": 0}})
+    assert str(error.value) == "<dict>: [threads.count] 0 must be >= 1. Fix: give a value that is >= 1"
+    with pytest.raises(CaseError, match=r"Fix: give a value that lies in \[-0.99, 0.5\]$"):
+        case_from_dict({"threads": {"poisson_ratio": 0.7}})

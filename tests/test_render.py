@@ -213,14 +213,26 @@ def test_unknown_array_and_missing_series_are_refused(run_dir, tmp_path):
         args.func(args)
 
 
-def test_mp4_needs_ffmpeg(run_dir, tmp_path):
-    if find_ffmpeg() is None:
-        with pytest.raises(RenderError, match="ffmpeg"):
-            render_run(run_dir, tmp_path, snapshots=False, cone=False, animation="mp4", echo=False)
-        assert not (tmp_path / "animation.mp4").exists()
-    else:
-        written = render_run(run_dir, tmp_path, snapshots=False, cone=False, animation="mp4", echo=False)
-        assert written == [tmp_path / "animation.mp4"] and written[0].stat().st_size > 1000
+def test_mp4_is_h264_in_an_mp4_container_with_every_frame(run_dir, tmp_path):
+    # The imageio-ffmpeg wheel (a dependency) ships ffmpeg, so MP4 works on a fresh set-up.
+    import imageio_ffmpeg
+
+    assert find_ffmpeg() is not None
+    written = render_run(run_dir, tmp_path, snapshots=False, cone=False, animation="mp4", echo=False)
+    assert written == [tmp_path / "animation.mp4"]
+    data = written[0].read_bytes()
+    assert data[4:8] == b"ftyp" and b"avc1" in data[:200_000]          # an MP4 file holding H.264 video
+    frames, _ = imageio_ffmpeg.count_frames_and_secs(str(written[0]))
+    assert frames == len(read_collection(run_dir / "threads.pvd"))    # every frame of the run
+
+
+def test_without_ffmpeg_mp4_is_refused_before_any_picture(run_dir, tmp_path, monkeypatch):
+    import gossamer.apps.render as render
+
+    monkeypatch.setattr(render, "find_ffmpeg", lambda: None)
+    with pytest.raises(RenderError, match="ffmpeg"):
+        render_run(run_dir, tmp_path, snapshots=False, cone=False, animation="mp4", echo=False)
+    assert not list(tmp_path.iterdir())
 
 
 def test_scale_numbers_and_time_labels():

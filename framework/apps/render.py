@@ -421,7 +421,7 @@ def require_ffmpeg() -> str:
     ffmpeg = find_ffmpeg()
     if ffmpeg is None:
         raise RenderError("an MP4 animation needs ffmpeg, which is not installed. "
-                          "Fix: apt-get install ffmpeg, or use --animation gif")
+                          "Fix: pip install imageio-ffmpeg (a dependency of gossamer), or use --animation gif")
     return ffmpeg
 
 

@@ -317,7 +317,8 @@ def coerce(source: str, where: str, spec: Key, value: Any) -> Any:
             refuse("a list of strings")
     problem = spec.check(value) if spec.check else None
     if problem:
-        raise CaseError(source, where, f"{value!r} {problem}", f"give a value that {problem[5:]}")
+        wanted = problem.replace("must be", "is", 1).replace("must lie", "lies", 1)
+        raise CaseError(source, where, f"{value!r} {problem}", f"give a value that {wanted}")
     if spec.plausible and value != 0.0 and not spec.plausible[0] <= abs(value) <= spec.plausible[1]:
         low, high = spec.plausible
         raise CaseError(source, where, f"{value!r} {spec.unit} is implausible (|value| expected between "

@@ -105,7 +105,9 @@ def gossamer_step_done(event):
     """Observe one accepted time step (for logging, extra output, live plots).
 
     ``event`` is a :class:`gossamer.StepEvent`: ``t`` (s) after the step,
-    ``dt`` (s), ``newton_iterations``, ``q`` (the DOF vector: positions in m,
-    then twist angles in rad), ``v`` (dq/dt) and ``scene``. Observers must
+    ``dt`` (s), ``newton_iterations``, ``linear_iterations``, ``residual`` (the
+    scaled residual's max-norm), ``rejected`` (tries rejected before the step),
+    ``q`` (the DOF vector: positions in m, then twist angles in rad), ``v``
+    (dq/dt) and ``scene``. Observers must
     not modify it, and cannot change the run: forces belong in force terms.
     """

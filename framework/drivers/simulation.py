@@ -42,6 +42,9 @@ class StepEvent:
     q: np.ndarray
     v: np.ndarray
     scene: object
+    linear_iterations: int = 0
+    residual: float = 0.0  # the scaled residual's max-norm at the end of the step's Newton solve
+    rejected: int = 0      # steps tried and rejected before this one was accepted
 
 
 def build_field(case: Case, registry):
@@ -207,12 +210,13 @@ class Simulation:
         out["force_imbalance"] = abs(sum(balance.values())) / self.scene.reference_force if balance else None
         return out
 
-    def step_done(self, record) -> None:
+    def step_done(self, record, rejected: int = 0) -> None:
         """Tell the ``gossamer_step_done`` observers about the step just accepted."""
         if self.observers:
             integ = self.integrator
             self.manager.hook.gossamer_step_done(event=StepEvent(
-                integ.t, record.dt, record.iterations, integ.q, integ.v, self.scene))
+                integ.t, record.dt, record.iterations, integ.q, integ.v, self.scene, record.linear_iterations,
+                record.residual, rejected))
 
     def run(self, resume: bool = False) -> dict:
         """March to t_end, writing output as it goes; returns the summary.
@@ -268,7 +272,7 @@ class Simulation:
                                   record.residual, len(rejected))
                 if out is not None and integ.t >= p.next_frame * (1 - 1e-9):
                     frame()
-                self.step_done(record)
+                self.step_done(record, len(rejected))
                 now = clock.perf_counter()
                 if progress_every and now - last_progress >= progress_every:
                     last_progress = now
@@ -402,6 +406,7 @@ def trim_history(path: Path, t: float) -> None:
 
 
 def run_case(case: Case, out_dir=None, echo=True, manager=None, resume=False) -> dict:
+    """Run ``case`` (writing ``out_dir`` if given) and return its summary; ``gossamer.run`` returns more."""
     return Simulation(case, out_dir, manager=manager, echo=echo).run(resume=resume)
 
 
