@@ -20,6 +20,7 @@ from gossamer.core.force_term import MatrixFreeTerm, StepContext
 from gossamer.io.files import write_atomic, write_json
 from gossamer.io.checkpoint import load_checkpoint, save_checkpoint
 from gossamer.io.history import HistoryWriter
+from gossamer.io.progress import run_progress
 from gossamer.io.vtk import SeriesWriter
 from gossamer.core.constants import normalised_quantities
 from gossamer.core.observables import ShapeTracker, steady_state
@@ -248,8 +249,7 @@ class Simulation:
         self.say(self.describe() + (f"\nresuming at t={integ.t:.6g} s" if saved else ""))
 
         wall0, cpu0 = clock.perf_counter(), clock.process_time()
-        last_progress = wall0
-        progress_every = case["output"]["progress"]
+        display = run_progress(self.say, t_end, integ.t, case["output"]["progress"], self.echo)
         status, message = "finished", ""
 
         def frame():
@@ -273,15 +273,13 @@ class Simulation:
                 if out is not None and integ.t >= p.next_frame * (1 - 1e-9):
                     frame()
                 self.step_done(record, len(rejected))
-                now = clock.perf_counter()
-                if progress_every and now - last_progress >= progress_every:
-                    last_progress = now
-                    self.say(f"t={integ.t:.5g}/{t_end:g} s  dt={record.dt:.3g} s  newton={record.iterations}"
-                             f"  z={x0[2]:.5g} m  vz={v0[2]:.4g} m/s")
+                display.update(integ.t, record.dt, record.iterations, x0[2], v0[2])
         except (StepFailure, RunFailure, PluginError) as error:
             status, message = "failed", str(error)
+            display.close()
             self.say(f"run failed: {message}")
         finally:
+            display.close()
             if history is not None:
                 history.close()
         if out is not None and (series is None or not series.entries or series.entries[-1][0] < integ.t):

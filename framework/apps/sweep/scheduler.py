@@ -28,6 +28,7 @@ from gossamer.core.hookspecs import hookimpl
 from gossamer.core.threads import settle_threads
 from gossamer.core.vector_width import charged_nodes_of, settle_vector_width
 from gossamer.io.files import to_jsonable, write_json
+from gossamer.io.progress import CasesBar, interactive
 from gossamer.io.results import ResultsTable, flatten_summary
 
 
@@ -156,10 +157,13 @@ class Campaign:
         self.last_service = 0.0
         self.last_print = 0.0
         self.where: list[str] = []
+        self.bar = None  # a CasesBar on a terminal (gossamer.io.progress), else progress lines
 
     # -- output ----------------------------------------------------------
     def say(self, text: str) -> None:
-        if self.echo:
+        if self.echo and self.bar is not None:
+            self.bar.write(f"sweep: {text}")
+        elif self.echo:
             print(f"sweep: {text}", file=sys.stderr, flush=True)
 
     def log(self, text: str) -> None:
@@ -178,6 +182,9 @@ class Campaign:
         elif not self.pending and not self.running:
             left = "0s"
         self.last_print = time.perf_counter()
+        if self.bar is not None:
+            self.bar.show(self.done + self.failed, self.failed, len(self.running), left)
+            return
         self.say(f"{last}[{self.done + self.failed}/{total}] done {self.done}, failed {self.failed}, "
                  f"running {len(self.running)}, waiting {len(self.pending)}; "
                  f"elapsed {_hms(elapsed)}, left {left}")
@@ -305,6 +312,8 @@ class Campaign:
                      f"({self.failed} failed), {len(self.pending)} to run on {how}"
                      + (f"; {self.plan.duplicates} duplicate combinations merged" if self.plan.duplicates else ""))
             self.log(f"session start: {len(self.pending)} to run, {self.skipped} skipped, {self.size} ranks")
+            if self.echo and interactive():
+                self.bar = CasesBar(total, self.done + self.failed)
             # Give every rank its first case before rank 0 starts one of its own (building a
             # large case can take seconds, during which rank 0 answers nobody).
             wait_until = time.perf_counter() + 10.0
@@ -334,6 +343,9 @@ class Campaign:
                 state = "interrupted" if interrupted else (f"stopped, {len(self.pending)} left"
                                                            if self.pending else "complete")
                 self.log(f"session end: wall {wall:.1f} s, ran {self.ran}, {state}")
+            if self.bar is not None:
+                self.bar.close()
+                self.bar = None
             signal.signal(signal.SIGTERM, previous)
             fcntl.flock(lock, fcntl.LOCK_UN)
             lock.close()
