@@ -114,8 +114,8 @@ class BlockReport:
     """One stencil block's Jacobian check along one random direction d.
 
     ``term``, ``block``: the term's name and the block's index in ``stencils()``;
-    ``fd_error``: |J d - (F(q + h d) - F(q - h d))/(2h)| over ``scale`` (relative);
-    ``taylor_rate``: slope of log |F(q + s d) - F(q) - s J d| against log s
+    ``fd_error``: the norm of ``J d - (F(q + h d) - F(q - h d))/(2h)`` over ``scale`` (relative);
+    ``taylor_rate``: slope of the log of the norm of ``F(q + s d) - F(q) - s J d`` against log s
     (2 for an exact Jacobian, 1 for a wrong one; inf where the remainder is round-off, a force linear in q);
     ``scale``: the norm of the finite-difference directional derivative (N per unit of d).
     """
