@@ -78,8 +78,12 @@ def test_keys_the_case_gives_win_and_are_not_listed_as_automatic(monkeypatch):
 
 
 def test_an_automatic_key_takes_auto_or_a_value_of_its_type():
-    with pytest.raises(CaseError, match=r"\[solver.ftol\] expected a number, got 'fast'"):
+    with pytest.raises(CaseError) as error:
         case_from_dict({"solver": {"ftol": "fast"}})
+    assert str(error.value) == ("<dict>: [solver.ftol] expected a number, got 'fast'. Fix: set it to a number, "
+                                'or "auto" to let the run choose')
+    with pytest.raises(CaseError, match=r"\[time\] dt_min <= dt_max does not hold. Fix: choose dt_min below"):
+        case_from_dict({"time": {"dt_min": 1.0, "dt_max": 0.1}})
     with pytest.raises(CaseError, match=r"\[time.controller\] 'fastest' is not one of auto, paper, newton"):
         case_from_dict({"time": {"controller": "fastest"}})
     assert case_from_dict({"solver": {"fallback": "auto"}})["solver"]["fallback"] == "auto"

@@ -281,8 +281,9 @@ def apply_override(data: dict, assignment: str, source: str = "--set") -> None:
 def coerce(source: str, where: str, spec: Key, value: Any) -> Any:
     """Check the type of one value and convert ints to floats where floats are asked."""
     def refuse(what):
+        fix = f"set it to {what} in {spec.unit}" if spec.unit != "-" else f"set it to {what}"
         raise CaseError(source, where, f"expected {what}, got {value!r}",
-                        f"set it to {what} in {spec.unit}" if spec.unit != "-" else f"set it to {what}")
+                        fix + (', or "auto" to let the run choose' if spec.auto else ""))
 
     if spec.auto and value == "auto":
         return value
@@ -360,8 +361,11 @@ def validate(raw: dict[str, Any], source: str = "<case>") -> dict[str, Any]:
 def check_consistency(data: dict[str, Any], source: str) -> None:
     """Checks that involve more than one key."""
     time = data["time"]
-    dt_initial = time["dt_min"] if time["dt_initial"] == "auto" else time["dt_initial"]
-    if not time["dt_min"] <= dt_initial <= time["dt_max"]:
+    if time["dt_initial"] == "auto":
+        if not time["dt_min"] <= time["dt_max"]:
+            raise CaseError(source, "time", "dt_min <= dt_max does not hold",
+                            f"choose dt_min below dt_max={time['dt_max']:g}")
+    elif not time["dt_min"] <= time["dt_initial"] <= time["dt_max"]:
         raise CaseError(source, "time", "dt_min <= dt_initial <= dt_max does not hold",
                         f"choose dt_initial between dt_min={time['dt_min']:g} and dt_max={time['dt_max']:g}")
     threads = data["threads"]
