@@ -114,7 +114,9 @@ class BlockReport:
     """One stencil block's Jacobian check along one random direction d.
 
     ``term``, ``block``: the term's name and the block's index in ``stencils()``;
-    ``fd_error``: the norm of ``J d - (F(q + h d) - F(q - h d))/(2h)`` over ``scale`` (relative);
+    ``fd_error``: the norm of ``J d - (F(q + h d) - F(q - h d))/(2h)`` over ``scale`` (relative); where
+    ``scale`` is zero (the true derivative along d vanishes), the norm of ``J d`` over |F| |d| / l, l an
+    edge length, so that a Jacobian declared for a force that does not change fails too;
     ``taylor_rate``: slope of the log of the norm of ``F(q + s d) - F(q) - s J d`` against log s
     (2 for an exact Jacobian, 1 for a wrong one; inf where the remainder is round-off, a force linear in q);
     ``scale``: the norm of the finite-difference directional derivative (N per unit of d).
@@ -127,9 +129,14 @@ class BlockReport:
     scale: float
 
 
+def length_scale(scene) -> float:
+    """The length (m) the random directions are scaled by: an edge of the threads."""
+    return scene.reference_length / scene.nodes_per_thread
+
+
 def direction(scene, rng) -> np.ndarray:
     d = rng.standard_normal(scene.ndof)
-    d[scene.position_dof] *= scene.reference_length / scene.nodes_per_thread
+    d[scene.position_dof] *= length_scale(scene)
     d[~scene.position_dof] *= 0.1
     d[scene.fixed] = 0.0
     return d
@@ -178,7 +185,13 @@ def check_blocks(term: ForceTerm, q, step, seed=2, h=1e-6, steps=(1e-3, 5e-4, 2.
         # Round-off in F(q +- h d) limits the central difference to ~eps |F| / h.
         roundoff = 10 * EPS * (np.linalg.norm(plus[b][0]) + np.linalg.norm(minus[b][0])) / (2 * h)
         mismatch = max(float(np.linalg.norm(Jd - fd)) - roundoff, 0.0)
-        error = mismatch / scale if scale > 0 else float(np.linalg.norm(Jd))
+        if scale > 0:
+            error = mismatch / scale
+        else:
+            # A block whose derivative is zero (a constant force, a force along d's null space): J d must be
+            # zero too, against what a derivative of the force's own size per length scale would give.
+            own = float(np.linalg.norm(F)) * float(np.linalg.norm(d[idx])) / length_scale(term.scene)
+            error = 0.0 if mismatch == 0.0 else (mismatch / own if own > 0 else np.inf)
         remainders = [np.linalg.norm(shifted[k][b][0] - F - s * Jd) for k, s in enumerate(steps)]
         floors = [100 * EPS * (np.linalg.norm(F) + np.linalg.norm(shifted[k][b][0])) for k in range(len(steps))]
         rate = taylor_rate(steps, remainders, floors)
@@ -219,7 +232,7 @@ def check_term(term_or_class, case: dict | Case | None = None, states=("straight
     failures = [f"{kind}: block {r.block} FD error {r.fd_error:.2e} (limit {fd_rtol:g}), "
                 f"Taylor rate {r.taylor_rate:.2f} (limit {min_rate})"
                 for kind, r in reports
-                if r.scale > 0 and (r.fd_error > fd_rtol or r.taylor_rate < min_rate)]
+                if r.fd_error > fd_rtol or r.taylor_rate < min_rate]
     if failures:
         name = reports[0][1].term if reports else "?"
         raise AssertionError(f"force term '{name}' fails the Jacobian check:\n  " + "\n  ".join(failures))
@@ -229,8 +242,6 @@ def check_term(term_or_class, case: dict | Case | None = None, states=("straight
 def _failures(reports, fd_rtol=None, min_rate=None):
     out = []
     for r in reports:
-        if r.scale <= 0:
-            continue
         if fd_rtol is not None and r.fd_error > fd_rtol:
             out.append(f"block {r.block}: FD error {r.fd_error:.2e} (limit {fd_rtol:g})")
         if min_rate is not None and r.taylor_rate < min_rate:

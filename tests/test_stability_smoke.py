@@ -71,8 +71,10 @@ def test_free_fall_without_charge_reaches_the_closed_form_terminal_velocity(coun
     v_t = -masses(raw) * G / vertical_drag(raw)
     assert summary["steady"]
     assert summary["terminal_velocity"] == pytest.approx(v_t, rel=1e-3)
+    # Every tip ends straight above the spider (the two threads, 0.1 mm apart at the start, hang together):
+    # measured 1.4e-9 L_T for two threads, 0 for one (symmetry); the bound is 7 times that.
     x = sim.scene.positions(sim.integrator.q)
-    assert np.ptp(x[sim.scene.tip_nodes, 0] - x[0, 0]) < 1e-9 * L_T or count == 2
+    assert np.abs(x[sim.scene.tip_nodes, :2] - x[0, :2]).max() < 1e-8 * L_T
     assert summary["force_imbalance"] < 1e-3
 
 
