@@ -115,8 +115,8 @@ class BlockReport:
 
     ``term``, ``block``: the term's name and the block's index in ``stencils()``;
     ``fd_error``: the norm of ``J d - (F(q + h d) - F(q - h d))/(2h)`` over ``scale`` (relative); where
-    ``scale`` is zero (the true derivative along d vanishes), the norm of ``J d`` over |F| |d| / l, l an
-    edge length, so that a Jacobian declared for a force that does not change fails too;
+    ``scale`` is zero (the true derivative along d vanishes), the norm of ``J d`` over the norm of F times
+    the norm of d over an edge length, so that a Jacobian declared for a force that does not change fails too;
     ``taylor_rate``: slope of the log of the norm of ``F(q + s d) - F(q) - s J d`` against log s
     (2 for an exact Jacobian, 1 for a wrong one; inf where the remainder is round-off, a force linear in q);
     ``scale``: the norm of the finite-difference directional derivative (N per unit of d).
