@@ -13,24 +13,24 @@ from pathlib import Path
 
 import numpy as np
 
-from gossamer.solve.assembler import Assembler
 from gossamer.core.case import Case, suggest
+from gossamer.core.constants import normalised_quantities
 from gossamer.core.errors import CaseError, PluginError, RunFailure
 from gossamer.core.force_term import MatrixFreeTerm, StepContext
-from gossamer.io.files import write_atomic, write_json
-from gossamer.io.checkpoint import load_checkpoint, save_checkpoint
-from gossamer.io.history import HistoryWriter
-from gossamer.io.progress import run_progress
-from gossamer.io.vtk import SeriesWriter
-from gossamer.core.constants import normalised_quantities
 from gossamer.core.observables import ShapeTracker, steady_state
 from gossamer.core.registry import build_registry, plugin_manager
 from gossamer.core.scene import build_scene
+from gossamer.core.threads import settle_threads
+from gossamer.core.vector_width import describe_width, settle_vector_width, wide_vectors
+from gossamer.drivers.settings import automatic_settings
+from gossamer.io.checkpoint import load_checkpoint, save_checkpoint
+from gossamer.io.files import write_atomic, write_json
+from gossamer.io.history import HistoryWriter
+from gossamer.io.progress import run_progress
+from gossamer.io.vtk import SeriesWriter
+from gossamer.solve.assembler import Assembler
 from gossamer.solve.newton import NewtonSolver
 from gossamer.solve.stepping import Integrator, StepFailure
-from gossamer.core.threads import settle_threads
-from gossamer.drivers.settings import automatic_settings
-from gossamer.core.vector_width import describe_width, settle_vector_width, wide_vectors
 
 
 @dataclass
@@ -211,6 +211,13 @@ class Simulation:
         out["force_imbalance"] = abs(sum(balance.values())) / self.scene.reference_force if balance else None
         return out
 
+    def summary_head(self, status: str, message: str, mode: str) -> dict:
+        """The first entries of summary.json, the same for a march and a terminal solve."""
+        return {"status": status, "message": message, "mode": mode, "case_id": self.case.case_id,
+                "plugins": [t.name for t in self.terms], "left_out": self.left_out, "wide_vectors": wide_vectors(),
+                "threads": self.threads,
+                "automatic": {key: value for key, (value, _) in self.settings.chosen.items()}}
+
     def step_done(self, record, rejected: int = 0) -> None:
         """Tell the ``gossamer_step_done`` observers about the step just accepted."""
         if self.observers:
@@ -287,15 +294,7 @@ class Simulation:
         self.spider_track = p.track
 
         summary = {
-            "status": status,
-            "message": message,
-            "mode": "march",
-            "case_id": case.case_id,
-            "plugins": [t.name for t in self.terms],
-            "left_out": self.left_out,
-            "wide_vectors": wide_vectors(),
-            "threads": self.threads,
-            "automatic": {key: value for key, (value, _) in self.settings.chosen.items()},
+            **self.summary_head(status, message, "march"),
             "t_end": integ.t,
             "t_end_requested": t_end,
             **p.stats,

@@ -49,7 +49,6 @@ import numpy as np
 
 from gossamer.core.errors import CaseError, PluginError, RunFailure
 from gossamer.core.force_term import StepContext
-from gossamer.core.vector_width import wide_vectors
 
 ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
 # (or a tenth of the largest mismatch since it left: the unstable motion is over)
@@ -436,15 +435,7 @@ def run_terminal(sim) -> dict:
              "dt_max_used": result.dt_max_used, "largest_rejected_dt": result.largest_rejected_dt,
              "last_residual": result.last_residual}
     summary = {
-        "status": status,
-        "message": result.message,
-        "mode": "terminal",
-        "case_id": case.case_id,
-        "plugins": [t.name for t in sim.terms],
-        "left_out": sim.left_out,
-        "wide_vectors": wide_vectors(),
-        "threads": sim.threads,
-        "automatic": {key: value for key, (value, _) in sim.settings.chosen.items()},
+        **sim.summary_head(status, result.message, "terminal"),
         "t_end": integ.t,
         "t_end_requested": None,
         **stats,

@@ -20,7 +20,7 @@ Units as the direct kernels: x in m, q in C, the action in N per unit of d.
 import numpy as np
 from numba import njit, prange
 
-from gossamer_plugins.coulomb.direct import FAST, PARALLEL, high_low, pair_share
+from gossamer_plugins.coulomb.direct import PARALLEL, high_low, pair_share
 
 
 
