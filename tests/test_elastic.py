@@ -133,17 +133,17 @@ def test_cantilever_small_load_matches_euler_bernoulli():
     a = dl * (np.arange(1, 40) + 0.5)
     expected = np.sum(w * dl * a ** 2 * (3 * L - a) / (6 * EI))
     assert expected / L < 1e-3  # small load: geometric nonlinearity ~ (delta/L)^2 < 1e-6
-    # DER bending converges as dl^2 (39 free edges: ~1e-3); measured 5e-4.
-    assert -tip[2] == pytest.approx(expected, rel=2e-3)
+    # DER bending converges as dl^2 (39 free edges: ~1e-3); measured -5.1e-4, the bound 1.5 times that.
+    assert -tip[2] == pytest.approx(expected, rel=7.5e-4)
 
 
 def test_cantilever_large_deflection_matches_elastica():
     sim, EI, w, dl, L, tip = cantilever(g=9.81 * 12)
     x_ref, y_ref = elastica_tip(EI, w, dl, L)
     assert -y_ref / L > 0.3  # genuinely large deflection
-    # Same dl^2 discretisation error as above (measured 1.5e-4 L in y, 3e-5 L in x).
-    assert tip[2] == pytest.approx(y_ref, abs=1e-3 * L)
-    assert tip[0] == pytest.approx(x_ref, abs=1e-3 * L)
+    # Same dl^2 discretisation error as above (measured 1.51e-4 L in y, 3.2e-5 L in x); bounds 1.5 times that.
+    assert tip[2] == pytest.approx(y_ref, abs=2.3e-4 * L)
+    assert tip[0] == pytest.approx(x_ref, abs=4.8e-5 * L)
 
 
 def test_stretched_rod_follows_EA_strain():

@@ -94,9 +94,13 @@ def test_thin_and_thick_air(mu):
     v = summary["final_velocity"][2]
     v_vertical = net / vertical_drag(raw)        # the speed of the bundle along vertical threads
     if mu == 1e-7:
-        # Drag is negligible (m/c = 10 s): the spider accelerates at (Q E0 - m g)/m.
-        assert v == pytest.approx(net / masses(raw) * 0.3, rel=0.03)
-        assert summary["force_imbalance"] == pytest.approx(net / (masses(raw) * G), rel=0.03)
+        # Drag is small (tau = m/c = 11.6 s): v = (net/c)(1 - exp(-t/tau)), 1.6 % below free acceleration.
+        # Measured -2.9e-3 against it (backward Euler's O(dt/tau) with 32 steps of up to 0.1 s); the unbalanced
+        # force (net - c v)/(m g) to -5.3e-4. Bounds: twice those.
+        m, c = masses(raw), vertical_drag(raw)
+        v_exact = net / c * (1 - math.exp(-0.3 * c / m))
+        assert v == pytest.approx(v_exact, rel=6e-3)
+        assert summary["force_imbalance"] == pytest.approx((net - c * v) / (m * G), rel=1.1e-3)
     else:
         # m/c = 1 ms: the forces balance (lift = weight + drag) while the cone slowly opens; the
         # spider then runs a little ahead of the bundle (its threads' height l cos(theta) shrinks).

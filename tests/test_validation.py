@@ -42,9 +42,9 @@ def test_single_vertical_thread_reaches_the_closed_form_terminal_velocity(distri
     v_t = ((Q + Q_S) * E0 - (M_S + m_t) * G) / (eta_parallel() * L_T + 6 * np.pi * MU * R_S)
     assert summary["steady"]
     # The discrete model drags each Voronoi length (summing to l_t) along the vertical tangent,
-    # so the balance is exact; what remains is the decay exp(-t/tau) of the transient
-    # (tau ~ 0.2 s, t_end = 3 s) and the steady band 1e-3. The issue asks for 0.5 %.
-    assert summary["terminal_velocity"] == pytest.approx(v_t, rel=2e-3)
+    # so the balance is exact; what remains is the transient's exp(-t/tau) (tau ~ 0.2 s): measured
+    # -1.27e-5 at t_end = 3 s for both rules (-3e-7 at 4 s, docs/validation.md); the bound is twice that.
+    assert summary["terminal_velocity"] == pytest.approx(v_t, rel=2.5e-5)
     tips = sim.scene.positions(sim.integrator.q)[sim.scene.tip_nodes]
     assert np.max(np.hypot(tips[:, 0], tips[:, 1])) < 1e-9  # the thread stays vertical
 
@@ -99,13 +99,16 @@ def test_morley_chamber_matches_the_rigid_thread_model_and_converges_in_dt(distr
 
 
 def test_gorham_threshold_follows_the_force_balance():
-    """Ballooning needs |Q E0| > m g: with E0 = -120 V/m that is 81.75 nC per mg of spider.
+    """Ballooning needs |Q E(z_tip)| > (m_s + m_t) g: with E = -120 exp(-alpha z) V/m, about 81.75 nC per mg.
 
-    Threads reach 0.5 m where exp(-alpha z) = 1 - 1.5e-4: the threshold is the flat-field
-    force balance to that accuracy, so charges 3 % above and below it must rise and fall."""
+    The tip charge sits at z = l_t, where the field is 1.5e-4 weaker; the thread's weight adds m_t g
+    (8.5e-4 of a 0.2 mg spider). That balance gives the threshold to 2e-5 (docs/validation.md: 81.778
+    nC/mg against 81.750 for the flat field and the spider alone), so charges 0.1 % above and below it
+    must rise and fall (measured: v_z = +-4.3e-4 m/s for 0.2 mg, +-2.1e-3 m/s for 1 mg at 1 s)."""
+    m_t = RHO * np.pi * R_T ** 2 * L_T
     for mass in (0.2e-6, 1.0e-6):
-        threshold = mass * G / 120.0
-        for factor, rises in ((1.03, True), (0.97, False)):
+        threshold = (mass + m_t) * G / (120.0 * np.exp(-3e-4 * L_T))
+        for factor, rises in ((1.001, True), (0.999, False)):
             raw = single({"model": "gorham"}, -factor * threshold, t_end=1.0)
             raw["spider"] = {"mass": mass, "charge": 0.0}
             _, summary = run(raw)
