@@ -159,9 +159,13 @@ def check_contract(term: ForceTerm, q, step) -> None:
             assembler.raise_non_finite(q, step)
 
 
-def check_blocks(term: ForceTerm, q, step, seed=2, h=1e-6, steps=(1e-3, 5e-4, 2.5e-4, 1.25e-4)):
-    """One BlockReport per stencil block of ``term`` at state ``q``."""
-    term.accept_step(q, step)
+def check_blocks(term: ForceTerm, q, step, seed=2, h=1e-6, steps=(1e-3, 5e-4, 2.5e-4, 1.25e-4), frames="adapted"):
+    """One BlockReport per stencil block of ``term`` at state ``q``.
+
+    ``frames``: "adapted" commits the term's state (the rod's reference frames) at q itself;
+    "carried" commits it at ``step.q_old``, the state a Newton iterate of the step sees.
+    """
+    term.accept_step(q if frames == "adapted" else step.q_old, step)
     check_contract(term, q, step)
     rng = np.random.default_rng(seed)
     d = direction(term.scene, rng)

@@ -90,3 +90,27 @@ def test_wrong_jacobians_fail_naming_the_term_the_block_and_the_state(wrong, nam
     message = str(error.value)
     assert message.startswith(f"force term '{name}' fails the Jacobian check")
     assert "straight: block 0 FD error" in message and "bent: block 0" in message and "twisted: block 0" in message
+
+
+@pytest.mark.parametrize("state, slope", [("straight", 0.06), ("bent", 0.06), ("twisted", 0.45)])
+def test_the_rods_jacobian_at_carried_frames_errs_in_proportion_to_the_frames_lag(state, slope):
+    """What a Newton iterate sees: frames committed at q_old, the Jacobian of the frames held fixed.
+
+    The stretching block has no frames and stays exact; the bending and twisting block errs by about
+    0.04 (straight, bent) and 0.30 (twisted) times |q - q_old| per edge length (measured at 1 % and 3 % of
+    an edge); the bounds are 1.5 times that. For the threads' string-like states this leaves Newton
+    quadratic down to the residual's round-off floor (docs/engine.md, 'Newton solve').
+    """
+    from gossamer.testing import StepContext, check_blocks, perturbed_states, scene_for
+    from gossamer_plugins.rod.term import ElasticRod
+
+    scene = scene_for(CASE)
+    dl = scene.reference_length / scene.nodes_per_thread
+    for lag in (0.01, 0.03):
+        q = perturbed_states(scene, state, seed=0)
+        q_old = q - lag * dl * np.random.default_rng(1).standard_normal(q.size)
+        stretch, bend = check_blocks(ElasticRod(scene, {}), q, StepContext(0.0, 1e-3, q_old, np.zeros_like(q)),
+                                     frames="carried")
+        assert stretch.fd_error < 1e-9 and stretch.taylor_rate > 1.95
+        assert bend.fd_error < slope * lag, (lag, bend.fd_error)
+        assert bend.fd_error > 0.1 * slope * lag    # the lag shows: the frames are really carried
