@@ -114,3 +114,18 @@ def test_the_rods_jacobian_at_carried_frames_errs_in_proportion_to_the_frames_la
         assert stretch.fd_error < 1e-9 and stretch.taylor_rate > 1.95
         assert bend.fd_error < slope * lag, (lag, bend.fd_error)
         assert bend.fd_error > 0.1 * slope * lag    # the lag shows: the frames are really carried
+
+
+@pytest.mark.parametrize("config", [{"twist": False}, {"bending": False}, {"twist": False, "bending": False}],
+                         ids=["no_twist", "no_bending", "springs"])
+def test_the_rod_without_twist_or_bending_keeps_an_exact_jacobian(config):
+    from gossamer_plugins.rod.term import ElasticRod
+
+    assert check_term(ElasticRod, CASE, config=config)
+
+
+def test_gravity_has_no_jacobian_and_the_checker_holds_it_to_that():
+    from gossamer_plugins.gravity import Gravity
+
+    reports = check_term(Gravity, CASE)
+    assert all(r.fd_error == 0.0 for _, r in reports)

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from gossamer import CaseError, ForceTerm, case_from_dict, hookimpl, load_case
+from gossamer import CaseError, ForceTerm, build_scene, case_from_dict, hookimpl, load_case
 from gossamer.apps.cli import main as cli_main
 from gossamer.io.vtk import read_collection
 from gossamer.core.registry import plugin_manager
@@ -242,3 +242,41 @@ def test_stability_check_sees_the_far_pairs_applied_matrix_free():
     scale = np.abs(modes["exact"]).max()
     np.testing.assert_allclose(modes["matrix_free"], modes["exact"], rtol=0, atol=1e-7 * scale)
     assert np.abs(modes["near"] - modes["exact"]).max() > 1e-4 * scale
+
+
+def test_unstable_terminal_states_are_left_along_their_mode_and_the_last_reported_unstable():
+    """Eight tip-charged threads at F_l_bar = 1.5: the pseudo-time march first reaches steady states whose
+    slowest modes grow (measured growth rates 1.2, 0.68 and 0.017 1/s); each is perturbed along its unstable
+    mode and left, up to terminal.escapes times. With 3 (the default) the fourth state is stable; with
+    fewer escapes allowed, the state reached last is the answer, reported UNSTABLE with its growth rate."""
+    from pathlib import Path
+
+    from gossamer.core.case import load_case
+
+    Q = 1.5 * 1e-6 * 9.81 / 7.41e3
+    keys = ["threads.count=8", f"charge.total={Q!r}", 'time.mode="terminal"', "output.vtk=false",
+            "output.progress=0.0"]
+    path = Path(__file__).parent.parent / "cases" / "paper" / "multi_thread_tip.toml"
+    default = Simulation(load_case(path, keys), None, echo=False).run()
+    assert default["terminal"]["stable"] and default["terminal"]["escapes"] == 3
+    assert default["terminal"]["growth_rate"] == 0.0 and "UNSTABLE" not in default["message"]
+    for escapes in (0, 1, 2):
+        summary = Simulation(load_case(path, [*keys, f"terminal.escapes={escapes}"]), None, echo=False).run()
+        terminal = summary["terminal"]
+        assert summary["status"] == "finished" and terminal["stable"] is False
+        assert terminal["escapes"] == escapes and terminal["growth_rate"] > 0.0
+        assert f"UNSTABLE (growth rate {terminal['growth_rate']:.3g} 1/s) after {escapes} escapes" in summary["message"]
+
+
+def test_a_thread_folded_back_on_itself_is_measured_as_a_sharp_turn():
+    """The fold warning's measure: the largest angle between consecutive edges of a thread."""
+    from gossamer.drivers.terminal import FOLD_ANGLE, max_turning_angle
+
+    case = case_from_dict({"threads": {"count": 1, "nodes": 6, "length": 0.05}})
+    scene = build_scene(case)
+    q = scene.q0.copy()
+    assert max_turning_angle(scene, q) == pytest.approx(0.0, abs=1e-6)          # straight
+    x = scene.positions(q)
+    x[4:, 2] = 2 * x[3, 2] - x[4:, 2]                                             # the last edges turn back
+    q[: x.size] = x.ravel()
+    assert max_turning_angle(scene, q) == pytest.approx(180.0, abs=1e-6) and FOLD_ANGLE < 180.0

@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from gossamer import GossamerError
@@ -196,3 +197,27 @@ def test_a_script_s_first_simulation_settles_the_width(tmp_path, compile_first, 
                           env=clean_environment())
     assert done.returncode == 0, done.stderr
     assert f"wide vectors: {wide and host_has_avx512()}" in done.stdout
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not host_has_avx512(), reason="the processor has no AVX-512")
+def test_a_whole_run_on_512_bit_vectors_reaches_the_256_bit_states(tmp_path):
+    """Every compiled kernel on 512-bit vectors in one run: the same steps, and states equal to rounding
+    (the reductions sum in another order), against the 256-bit run."""
+    case = tmp_path / "case.toml"
+    case.write_text('[threads]\ncount = 3\nnodes = 40\nlength = 0.05\n[charge]\ntotal = 3e-9\n'
+                    'distribution = "uniform"\n[air]\n[field]\nmodel = "morley"\n[time]\nt_end = 0.05\n'
+                    '[solver]\nftol = 1e-10\n[output]\nvtk = false\n')
+    summaries = {}
+    for width in ("256", "512"):
+        out = tmp_path / width
+        env = {k: v for k, v in os.environ.items() if k != "GOSSAMER_VECTOR_WIDTH"} | {"GOSSAMER_VECTOR_WIDTH": width}
+        done = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "run", str(case), "--out", str(out),
+                               "--quiet"], capture_output=True, text=True, timeout=600, env=env)
+        assert done.returncode == 0, done.stderr
+        summaries[width] = json.loads((out / "summary.json").read_text())
+    narrow, wide = summaries["256"], summaries["512"]
+    assert wide["wide_vectors"] is True and narrow["wide_vectors"] is False
+    assert wide["steps"] == narrow["steps"] and wide["rejected_steps"] == narrow["rejected_steps"]
+    # ftol 1e-10 of the spider's weight: states agree to far below a micrometre.
+    np.testing.assert_allclose(wide["final_position"], narrow["final_position"], rtol=0, atol=1e-9)
