@@ -330,8 +330,8 @@ def fmt(value, spec):
 
 
 def markdown(rows: list[dict], total: float, command: str) -> str:
-    lines = [f"Produced by `{command}` ({len(rows)} cases, {total:.0f} s wall in total, "
-             f"{time.strftime('%Y-%m-%d')}); wall = the run's own time loop, the process adds ~2 s of start-up.",
+    lines = [f"Produced by `{command}` ({len(rows)} cases, {total:.0f} s wall in total); wall = the run's own "
+             f"time loop, the process adds ~2 s of start-up.",
              "",
              "| case | parameter | finished | steps | rejected | smallest dt (s) | wall (s) | physical check | outcome |",
              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
