@@ -12,7 +12,7 @@ from __future__ import annotations
 import copy
 import json
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -135,7 +135,6 @@ class Result:
     out: Path | None = None
     positions: np.ndarray | None = None
     velocities: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
 
     @property
     def status(self) -> str:
