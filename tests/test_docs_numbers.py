@@ -49,3 +49,34 @@ def test_the_single_thread_study_of_the_accuracy_page_reproduces(tmp_path):
     expected = table_of(page, heading)
     assert len(expected) == 26                       # the study's 26 runs, a row each
     assert table_of(fresh, "| study") == expected
+
+
+@pytest.mark.slow
+def test_the_tables_of_the_validation_page_are_what_the_code_gives():
+    """docs/scripts/validation.py recomputes every measured table of docs/validation.md (about 5 s)."""
+    done = subprocess.run([sys.executable, "docs/scripts/validation.py", "--check", "docs/validation.md"],
+                          capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def stability_rows(text: str) -> list[list[str]]:
+    """The stability table's rows without the wall (s) column."""
+    block = text.split("<!-- BEGIN stability table -->", 1)[1].split("<!-- END stability table -->", 1)[0]
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in block.splitlines() if line.startswith("| ")]
+    wall = rows[0].index("wall (s)")
+    return [row[:wall] + row[wall + 1:] for row in rows]
+
+
+@pytest.mark.slow
+def test_the_stability_table_is_what_the_matrix_gives(tmp_path):
+    """benchmarks/stability.py reruns the 28 cases (about 90 s with the processes' start-up) into a copy
+    of docs/stability.md; the table must be the page's, but for the wall-time column."""
+    page = ROOT / "docs" / "stability.md"
+    copy = tmp_path / "stability.md"
+    copy.write_text(page.read_text())
+    done = subprocess.run([sys.executable, "benchmarks/stability.py", "--out", str(tmp_path / "matrix"),
+                           "--doc", str(copy)], capture_output=True, text=True, timeout=900, cwd=ROOT)
+    assert done.returncode == 0, done.stdout + done.stderr
+    expected = stability_rows(page.read_text())
+    assert len(expected) == 30                         # the header, its rule and the 28 cases
+    assert stability_rows(copy.read_text()) == expected

@@ -8,7 +8,6 @@ step is a static equilibrium to within the Newton tolerance.
 import copy
 
 import numpy as np
-import pytest
 from scipy.integrate import solve_bvp
 
 import loads
@@ -47,29 +46,41 @@ def elastic_force(sim, q):
     return total, term
 
 
-def test_straight_unloaded_rod_feels_no_elastic_force():
+def straight_rod_force():
+    """max |F| / EA of a straight unloaded rod (docs/validation.md, elastic table)."""
     sim, _ = static({"threads": {"count": 3, "nodes": 10}, "gravity": {"g": 0.0}}, t_end=1.0)
     force, term = elastic_force(sim, sim.scene.q0)
+    return np.max(np.abs(force)) / term.EA
+
+
+def test_straight_unloaded_rod_feels_no_elastic_force():
     # EA is 5.7e-3 N; a straight unstrained rod must give forces at round-off level only.
-    assert np.max(np.abs(force)) < 1e-12 * term.EA
+    assert straight_rod_force() < 1e-12
 
 
-def test_internal_forces_balance_and_are_translation_invariant():
+def internal_force_balance():
+    """Net force, net moment and the change under a translation of the internal forces of a twisted,
+    bent state, each relative to the largest nodal force (and the scene's length for the moment)."""
     sim, _ = static({"threads": {"count": 2, "nodes": 8}, "gravity": {"g": 0.0}}, t_end=1.0)
     from gossamer.testing import perturbed_states
 
     q = perturbed_states(sim.scene, "twisted", seed=3)
     force, _ = elastic_force(sim, q)
     f = sim.scene.positions(force)
-    # Internal forces: zero net force and zero net moment about the origin.
     scale = np.max(np.abs(f))
-    assert np.linalg.norm(f.sum(axis=0)) < 1e-9 * scale
     x = sim.scene.positions(q)
-    assert np.linalg.norm(np.cross(x, f).sum(axis=0)) < 1e-9 * scale * sim.scene.reference_length
     shifted = q.copy()
     sim.scene.positions(shifted)[:] += np.array([0.3, -1.2, 7.0])
     force2, _ = elastic_force(sim, shifted)
-    np.testing.assert_allclose(force2, force, atol=1e-9 * scale)
+    return (np.linalg.norm(f.sum(axis=0)) / scale,
+            np.linalg.norm(np.cross(x, f).sum(axis=0)) / (scale * sim.scene.reference_length),
+            np.max(np.abs(force2 - force)) / scale)
+
+
+def test_internal_forces_balance_and_are_translation_invariant():
+    # Internal forces: zero net force and zero net moment about the origin, and the same after a shift.
+    net_force, net_moment, shift = internal_force_balance()
+    assert net_force < 1e-9 and net_moment < 1e-9 and shift < 1e-9
 
 
 ROD = {"threads": {"count": 1, "nodes": 40, "length": 0.1, "radius": 1e-4, "direction": [1.0, 0.0, 0.0]},
@@ -126,27 +137,39 @@ def cantilever(g):
     return sim, EI, w, dl, L, tip
 
 
-def test_cantilever_small_load_matches_euler_bernoulli():
+def cantilever_small_load_error():
+    """(tip deflection / Euler-Bernoulli - 1, Euler-Bernoulli deflection / L) of the cantilever under its weight."""
     sim, EI, w, dl, L, tip = cantilever(g=0.0981)
     # Euler-Bernoulli for the rod's own point loads w dl at distances a = 1.5 dl, ..., L
     # from the clamp (the paper's lumping: a full edge mass on every thread node).
     a = dl * (np.arange(1, 40) + 0.5)
     expected = np.sum(w * dl * a ** 2 * (3 * L - a) / (6 * EI))
-    assert expected / L < 1e-3  # small load: geometric nonlinearity ~ (delta/L)^2 < 1e-6
+    return -tip[2] / expected - 1, expected / L
+
+
+def test_cantilever_small_load_matches_euler_bernoulli():
+    error, deflection = cantilever_small_load_error()
+    assert deflection < 1e-3  # small load: geometric nonlinearity ~ (delta/L)^2 < 1e-6
     # DER bending converges as dl^2 (39 free edges: ~1e-3); measured -5.1e-4, the bound 1.5 times that.
-    assert -tip[2] == pytest.approx(expected, rel=7.5e-4)
+    assert abs(error) < 7.5e-4
+
+
+def cantilever_large_deflection_error():
+    """(tip error in y / L, in x / L, elastica deflection / L) of the cantilever under 12 g."""
+    sim, EI, w, dl, L, tip = cantilever(g=9.81 * 12)
+    x_ref, y_ref = elastica_tip(EI, w, dl, L)
+    return (tip[2] - y_ref) / L, (tip[0] - x_ref) / L, -y_ref / L
 
 
 def test_cantilever_large_deflection_matches_elastica():
-    sim, EI, w, dl, L, tip = cantilever(g=9.81 * 12)
-    x_ref, y_ref = elastica_tip(EI, w, dl, L)
-    assert -y_ref / L > 0.3  # genuinely large deflection
+    error_y, error_x, deflection = cantilever_large_deflection_error()
+    assert deflection > 0.3  # genuinely large deflection
     # Same dl^2 discretisation error as above (measured 1.51e-4 L in y, 3.2e-5 L in x); bounds 1.5 times that.
-    assert tip[2] == pytest.approx(y_ref, abs=2.3e-4 * L)
-    assert tip[0] == pytest.approx(x_ref, abs=4.8e-5 * L)
+    assert abs(error_y) < 2.3e-4 and abs(error_x) < 4.8e-5
 
 
-def test_stretched_rod_follows_EA_strain():
+def stretched_rod_strain_error():
+    """max |strain / (P/EA) - 1| over the edges of a rod pulled by a tip load P (strain 0.18)."""
     P = 1e-3
     raw = {"threads": {"count": 1, "nodes": 10, "length": 0.1},
            "gravity": {"g": 0.0}, "spider": {"charge": 0.0},
@@ -158,11 +181,17 @@ def test_stretched_rod_follows_EA_strain():
     z = sim.scene.positions(sim.integrator.q)[:, 2]
     z0 = sim.scene.positions(sim.scene.q0)[:, 2]
     strain = np.diff(z[[0, *range(1, 11)]]) / np.diff(z0[[0, *range(1, 11)]]) - 1
-    # Each edge carries the tension P exactly: strain = P/EA (0.18 here).
-    np.testing.assert_allclose(strain, P / EA, rtol=1e-8)
+    return np.max(np.abs(strain / (P / EA) - 1))
 
 
-def test_twisted_rod_torque_is_GJ_theta_over_L():
+def test_stretched_rod_follows_EA_strain():
+    # Each edge carries the tension P exactly: strain = P/EA.
+    assert stretched_rod_strain_error() < 1e-8
+
+
+def twisted_rod():
+    """(max |theta / (T L / GJ) - 1| over the twist angles' rate and the end angle, max |x_perp| (m))
+    of a straight rod twisted by an end moment T."""
     T = 1e-15
     raw = {"threads": {"count": 1, "nodes": 10, "length": 0.1, "direction": [1.0, 0.0, 0.0]},
            "gravity": {"g": 0.0}, "spider": {"charge": 0.0},
@@ -174,8 +203,13 @@ def test_twisted_rod_torque_is_GJ_theta_over_L():
     GJ = th["youngs_modulus"] / (2 * (1 + th["poisson_ratio"])) * np.pi * th["radius"] ** 4 / 2
     theta = sim.scene.thetas(sim.integrator.q)
     L = th["length"] - th["length"] / th["nodes"]  # between the mid-points of edge 0 and edge 9
-    assert theta[9] == pytest.approx(T * L / GJ, rel=1e-8)
-    np.testing.assert_allclose(np.diff(theta), T * L / GJ / 9, rtol=1e-8)  # uniform twist rate
-    # The rod stays straight under pure twist.
+    expected = T * L / GJ
+    error = max(abs(theta[9] / expected - 1), np.max(np.abs(np.diff(theta) / (expected / 9) - 1)))
     x = sim.scene.positions(sim.integrator.q)
-    assert np.max(np.abs(x[:, 1:])) < 1e-12
+    return error, np.max(np.abs(x[:, 1:]))
+
+
+def test_twisted_rod_torque_is_GJ_theta_over_L():
+    # End angle T L / GJ and a uniform twist rate; the rod stays straight under pure twist.
+    error, off_axis = twisted_rod()
+    assert error < 1e-8 and off_axis < 1e-12

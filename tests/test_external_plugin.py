@@ -24,7 +24,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+import gossamer
 
 ROOT = Path(__file__).resolve().parent.parent
 EXAMPLE = ROOT / "docs" / "examples" / "gossamer-updraft"
@@ -104,11 +107,48 @@ def test_the_plugin_takes_part_only_in_cases_that_name_it(installed, tmp_path):
     assert "thermal_updraft" in named["plugins"] and "thermal_updraft" not in named["left_out"]
     assert "thermal_updraft" not in not_named["plugins"]
     assert not_named["left_out"]["thermal_updraft"] == "not requested ([plugins] extra)"
-    # It acts: near the ground its push is U0 times the drag coefficient of two straight 0.5 m
-    # threads and the body, 1.5 m/s x 8 uN s/m = 12 uN; and the spider that sinks without it
-    # (lift 0.3 uN, weight 9.8 uN) rises with it.
-    assert 5e-6 < named["force_balance"]["thermal_updraft"] < 2e-5
+    # It acts: the spider that sinks without it (lift 0.3 uN, weight 9.8 uN) rises with it.
     assert named["final_velocity"][2] > 0.05 > 0 > not_named["final_velocity"][2]
+
+
+def updraft_push(x, threads, nodes, U0=1.5, H=2.0, mu=18.37e-6, r_t=300e-9, r_s=1e-3, l_t=0.5):
+    """The z force (N) of the updraft u(z) = U0 exp(-z/H) on threads of straight edges and the body,
+    written here from the plugin's documented formula: sum_k dl_k u(z_k) (eta_perp + (eta_par -
+    eta_perp) t_z^2) + 6 pi mu r_s u(z_0), with Voronoi lengths dl_k (the spider's node takes the
+    threads' half edges) and node tangents the normalised sum of the unit edge vectors beside it."""
+    log = np.log(l_t / r_t)
+    eta_par, eta_perp = 2 * np.pi * mu / (log - 0.5), 4 * np.pi * mu / (log + 0.5)
+
+    def drag(share, z, tangent):
+        tangent = tangent / np.linalg.norm(tangent, axis=-1, keepdims=True)
+        return np.sum(share * U0 * np.exp(-z / H) * (eta_perp + (eta_par - eta_perp) * tangent[..., 2] ** 2))
+
+    dl = l_t / nodes
+    total, first_edges = 6 * np.pi * mu * r_s * U0 * np.exp(-x[0, 2] / H), np.zeros(3)
+    for thread in range(threads):
+        chain = np.concatenate([[0], 1 + thread * nodes + np.arange(nodes)])
+        edges = np.diff(x[chain], axis=0)
+        unit = edges / np.linalg.norm(edges, axis=1)[:, None]
+        first_edges += unit[0]
+        inner = unit[:-1] + unit[1:]                               # nodes 1 .. N_t - 1 of the thread
+        total += drag(dl, x[chain[1:-1], 2], inner) + drag(0.5 * dl, x[chain[-1], 2], unit[-1])
+    return total + drag(0.5 * dl * threads, x[0, 2], first_edges)  # the spider's node: all first edges
+
+
+def test_the_plugins_push_is_its_documented_drag(installed, tmp_path):
+    """summary.json's force balance of the term against its formula evaluated on the final frame."""
+    site, work, _ = installed
+    out = tmp_path / "frames"
+    result = run([*GOSSAMER, "run", str(CASE), "--out", str(out), "--set", "threads.nodes=6",
+                  "--set", "time.t_end=0.2", "--quiet"], site, work)
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    positions = gossamer.load(out).positions
+    expected = updraft_push(positions, threads=2, nodes=6)
+    # About U0 times the drag coefficient of two straight threads and the body near the ground,
+    # 1.5 m/s x 8 uN s/m = 12 uN. The last frame is the final state in float64: measured agreement
+    # to the last bit; the bound 1e-9 leaves room for summation order and nothing for a wrong formula.
+    assert summary["force_balance"]["thermal_updraft"] == pytest.approx(expected, rel=1e-9)
 
 
 def test_the_plugin_passes_the_contract_test_of_the_built_in_terms(installed):

@@ -102,10 +102,15 @@ def test_thin_and_thick_air(mu):
         assert v == pytest.approx(v_exact, rel=6e-3)
         assert summary["force_imbalance"] == pytest.approx((net - c * v) / (m * G), rel=1.1e-3)
     else:
-        # m/c = 1 ms: the forces balance (lift = weight + drag) while the cone slowly opens; the
-        # spider then runs a little ahead of the bundle (its threads' height l cos(theta) shrinks).
-        assert summary["force_imbalance"] < 1e-3
-        assert 0.8 * v_vertical < v < 1.2 * v_vertical
+        # m/c = 1 ms: the forces balance (lift = weight + drag; measured 1.2e-4 of the weight, bound twice
+        # that) while the cone slowly opens; the spider then runs ahead of the bundle (its threads' height
+        # l cos(theta) shrinks): measured 1.065 x the vertical-thread speed, bounds 1 and 1.1.
+        assert summary["force_imbalance"] < 2.5e-4
+        assert v_vertical < v < 1.1 * v_vertical
+        # The speed is converged in dt: ten times smaller steps change it by 1.4e-3 (bound 3e-3).
+        raw["time"]["dt_max"] = 0.01
+        _, finer = run(raw)
+        assert v == pytest.approx(finer["final_velocity"][2], rel=3e-3)
 
 
 def test_threads_starting_10_um_apart_spread_without_touching():
@@ -120,9 +125,16 @@ def test_a_thick_thread_of_radius_10_um():
     raw = tiny(threads={"radius": 10e-6})
     sim, summary = run(raw)
     finished_and_finite(sim, summary)
-    # Threads weigh 45 % of the spider here: still lifted (Q E0 = 1.2 x the total weight).
-    v_vertical = (Q * E0 - masses(raw) * G) / vertical_drag(raw)
-    assert 0.5 * v_vertical < summary["final_velocity"][2] < 1.2 * v_vertical
+    # Threads weigh 45 % of the spider here: still lifted (Q E0 = 1.2 x the total weight). Against
+    # straight rigid threads at the final cone half-angle theta moving with the spider, whose drag is
+    # v (n_t l_t (eta_perp sin^2 theta + eta_par cos^2 theta) + 6 pi mu r_s): measured 3.1 % slower (the
+    # bundle still accelerates: m/c = 0.1 s, and the cone still opens); bounds 0 and 4 %.
+    mu, theta = raw["air"]["viscosity"], math.radians(summary["cone_half_angle"])
+    log = math.log(L_T / 10e-6)
+    eta_par, eta_perp = 2 * math.pi * mu / (log - 0.5), 4 * math.pi * mu / (log + 0.5)
+    drag = 2 * L_T * (eta_perp * math.sin(theta) ** 2 + eta_par * math.cos(theta) ** 2) + 6 * math.pi * mu * R_S
+    rigid_cone = (Q * E0 - masses(raw) * G) / drag
+    assert 0.96 * rigid_cone < summary["final_velocity"][2] < rigid_cone
 
 
 def coulomb_refusal(out=None, vtk=False):

@@ -115,11 +115,20 @@ def test_gorham_threshold_follows_the_force_balance():
             assert (summary["final_velocity"][2] > 0) == rises, (mass, factor, summary["final_velocity"])
 
 
-def test_two_threads_spread_symmetrically_and_never_cross():
-    raw = {"threads": {"count": 2, "nodes": 40, "length": L_T},
+def two_threads_opening(nodes=40, dt_max=None, simulation=False):
+    """Two threads, 2.5 nC on their tips, Morley field, 0.4 s from rest: the summary (and the Simulation)."""
+    raw = {"threads": {"count": 2, "nodes": nodes, "length": L_T},
            "charge": {"total": 2.5e-9, "distribution": "tip"}, "air": {}, "field": {"model": "morley"},
            "time": {"t_end": 0.4}, "output": {"vtk": False, "progress": 0.0}}
+    if dt_max is not None:
+        raw["time"]["dt_max"] = dt_max
     sim, summary = run(raw)
+    return (sim, summary) if simulation else summary
+
+
+def test_two_threads_spread_symmetrically_and_never_cross():
+    """docs/validation.md, "Two threads": the opening cone at 0.4 s converges in N_t and, to first order, in dt."""
+    sim, summary = two_threads_opening(simulation=True)
     x = sim.scene.positions(sim.integrator.q)
     a, b = sim.scene.tip_nodes
     spider = x[0]
@@ -127,14 +136,24 @@ def test_two_threads_spread_symmetrically_and_never_cross():
     offset_a, offset_b = x[a, :2] - spider[:2], x[b, :2] - spider[:2]
     assert np.linalg.norm(offset_a + offset_b) < 1e-6 * np.linalg.norm(offset_a)
     assert x[a, 2] == pytest.approx(x[b, 2], rel=1e-9)
-    # Coulomb repulsion pushed the tips far apart (they start 100 um apart).
-    assert np.linalg.norm(x[a] - x[b]) > 0.2 * L_T
-    assert summary["tip_spread"] > 0.1 and 5 < summary["cone_half_angle"] < 90
-    # The tips fly apart while the strings' lower parts are drawn together (the paper: "in close
-    # contact in the bottom region"): they come within ~11 um near the spider after ~8 ms, but
-    # never touch (2 r_t = 0.6 um) and, mirror-symmetric, never cross.
-    assert 2 * R_T < summary["min_thread_distance"] < 100e-6
-    assert summary["min_thread_distance_time"] < 0.05
+    assert np.linalg.norm(x[a] - x[b]) > 0.2 * L_T     # they start 100 um apart
+    # In N_t: N_t = 80 moves the cone half-angle by 1.9e-5 relative (docs/validation.md); bound 3x that.
+    finer = two_threads_opening(nodes=80)
+    assert summary["cone_half_angle"] == pytest.approx(finer["cone_half_angle"], rel=6e-5)
+    # In dt: backward Euler's first order, the change halving with dt (measured ratio 2.0; accept 1.8-2.2),
+    # and the extrapolated cone 7.609 deg; the default adaptive steps sit 2.3 % below it (bound 3 %).
+    angles = [two_threads_opening(dt_max=dt)["cone_half_angle"] for dt in (5e-3, 2.5e-3, 1.25e-3)]
+    ratio = (angles[1] - angles[0]) / (angles[2] - angles[1])
+    assert 1.8 < ratio < 2.2
+    converged = 2 * angles[2] - angles[1]
+    assert 0 < 1 - summary["cone_half_angle"] / converged < 0.03
+    # The tips fly apart while the lower parts are drawn together (the paper: "in close contact in the
+    # bottom region"): the closest approach is between the first nodes of the two threads, at ~8 ms, an
+    # angle of 9e-4 rad between them times dl, so it halves from N_t = 40 to 80 (measured 11.2 and 5.6 um,
+    # ratio 2.006; accept 1.9-2.1), and never reaches two radii (0.6 um): they never touch nor cross.
+    assert 1.9 < summary["min_thread_distance"] / finer["min_thread_distance"] < 2.1
+    assert finer["min_thread_distance"] > 2 * R_T
+    assert 5e-3 < summary["min_thread_distance_time"] < 1.2e-2
 
 
 def test_threads_that_touch_are_reported_as_a_warning():
