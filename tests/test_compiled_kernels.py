@@ -32,13 +32,14 @@ STATES = ("straight", "bent", "twisted")
 
 
 def case(threads, distribution):
-    return {"threads": {"count": threads, "nodes": 9, "length": 0.05, "spacing": 1e-3},
+    return {"threads": {"count": threads, "nodes": 9, "length": 0.05, "spacing": 1e-3 if threads < 10 else 1e-4},
             "air": {"velocity": [0.01, -0.02, 0.03]},
             "charge": {"total": 2e-9, "distribution": distribution},
             "field": {"model": "morley"}}
 
 
-SCENES = {(n, d): case(n, d) for n in (1, 3, 8) for d in ("tip", "uniform")}
+# 40 threads: 360 bend stencils, more than one parallel task of the kernels (STENCILS_PER_TASK).
+SCENES = {(n, d): case(n, d) for n in (1, 3, 8, 40) for d in ("tip", "uniform")}
 
 
 def assert_close(actual, expected, what):

@@ -137,3 +137,54 @@ def test_plot_command_and_its_refusals(lift_campaign, tmp_path):
         run = next((lift_campaign / "cases").iterdir())
         plot(run, figure="lift", out=tmp_path)
     assert read_toml(lift_campaign / "sweep.toml")["sweep"]["figure"] == "lift"
+
+
+TERMINAL = """
+[sweep]
+base = "tiny.toml"
+figure = "lift"
+[sweep.parameters]
+"threads.count" = [1, 2]
+"F_l_bar" = [1.5, 3.0]
+"terminal.max_steps" = [500, 2]
+[sweep.set]
+"time.mode" = "terminal"
+"""
+
+
+@pytest.fixture(scope="module")
+def terminal_campaign(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("terminal")
+    (tmp / "tiny.toml").write_text(TINY)
+    (tmp / "terminal.sweep.toml").write_text(TERMINAL)
+    run_sweep(tmp / "terminal.sweep.toml", tmp / "out", echo=False)
+    return tmp / "out"
+
+
+def test_a_terminal_campaign_records_the_steady_state_of_every_case(terminal_campaign):
+    """Every row carries the terminal solve's verdict; a solve that does not converge (2 pseudo-time steps)
+    is recorded as failed with its reason, and the campaign goes on."""
+    rows = read_results(terminal_campaign / "results.csv")
+    assert len(rows) == 8
+    for row in rows:
+        summary = json.loads((terminal_campaign / "cases" / row["case_id"] / "summary.json").read_text())
+        assert row["mode"] == "terminal" and row["steps"] == summary["steps"]
+        assert row["terminal_escapes"] == summary["terminal"]["escapes"]
+        assert row["terminal_pseudo_time"] == pytest.approx(summary["terminal"]["pseudo_time"])
+        assert row["wall_time"] > 0 and row["tip_spread"] == pytest.approx(summary["tip_spread"])
+        if row["terminal.max_steps"] == 2:
+            assert row["status"] == "failed" and row["terminal_converged"] is False
+            assert "terminal.max_steps=2" in row["message"]
+        else:
+            assert row["status"] == "finished" and row["terminal_converged"] is True
+            assert row["terminal_stable"] is True and row["v_bar"] == pytest.approx(summary["v_bar"])
+
+
+def test_a_terminal_campaign_draws_unconverged_points_open(terminal_campaign, tmp_path):
+    png, table = plot(terminal_campaign, out=tmp_path)
+    assert is_png(png)
+    plotted = read_csv(table)
+    assert len(plotted) == 8      # the unconverged solves too, at the velocity they reached
+    for row in plotted:
+        converged = row["status"] == "finished"
+        assert row["steady"] == ("true" if converged else "false") and row["mode"] == "terminal"

@@ -122,7 +122,8 @@ def test_once_numba_has_compiled_the_width_stays():
 def test_numba_builds_its_target_with_the_first_compiled_function_not_before():
     """The internal state settle_vector_width reads: absent after importing gossamer and loading the plugins,
     present after an njit."""
-    script = ("import gossamer, gossamer.core.case, gossamer.core.scene, gossamer.apps.sweep\n"
+    script = ("import gossamer, gossamer.core.case, gossamer.core.scene, gossamer.apps.sweep, gossamer.apps.api\n"
+              "import gossamer.drivers.simulation, gossamer.drivers.terminal, gossamer.solve.newton\n"
               "from gossamer.core.registry import build_registry\n"
               "from gossamer.core.vector_width import numba_target_built\n"
               "build_registry()  # the built-in plugins, their kernels not yet imported\n"

@@ -79,6 +79,10 @@ def v_bar(row: dict) -> float:
 
 
 def is_steady(row: dict) -> bool | None:
+    """Whether the row's velocity is an answer: steady at t_end for a march; for a terminal solve,
+    converged and not shown unstable. None where the row does not say."""
+    if value(row, "mode") == "terminal":
+        return row.get("status") == "finished" and value(row, "terminal_stable") is not False
     v = value(row, "steady")
     return v if isinstance(v, bool) else None
 
@@ -109,6 +113,13 @@ def finished(rows):
     return [r for r in rows if r.get("status") == "finished"]
 
 
+def drawn(rows):
+    """The rows a figure of velocities draws: the finished ones, and terminal solves that did not
+    converge but left a velocity (drawn open, as not steady)."""
+    return [r for r in rows if r.get("status") == "finished"
+            or (value(r, "mode") == "terminal" and not math.isnan(terminal_velocity(r)))]
+
+
 # --------------------------------------------------------------------------
 # Figures of normalised quantities
 
@@ -121,7 +132,7 @@ def normalised_figure(rows, kind: str, title: str | None = None):
                "viscous": r"normalised viscous force $\bar F_v$",
                "stiffness": r"normalised bending stiffness $\overline{YI}$"}[kind]
     groups: dict[str, list[dict]] = {}
-    for row in finished(rows):
+    for row in drawn(rows):
         groups.setdefault(group_label(row), []).append(row)
     if not groups:
         raise CaseError("", "", f"no finished case to draw the {kind} figure from",
@@ -159,7 +170,9 @@ def normalised_figure(rows, kind: str, title: str | None = None):
                          "n_t": value(r, "n_t", "threads.count"),
                          "distribution": value(r, "distribution", "charge.distribution"),
                          "mu": value(r, "mu", "air.viscosity"), "Y": value(r, "Y", "threads.youngs_modulus"),
-                         "tip_spread": value(r, "tip_spread"), "cone_half_angle": value(r, "cone_half_angle")})
+                         "tip_spread": value(r, "tip_spread"), "cone_half_angle": value(r, "cone_half_angle"),
+                         "mode": value(r, "mode"), "status": r.get("status"),
+                         "stable": value(r, "terminal_stable")})
     for (level, text), style in zip(PAPER[kind], (":", "--", "-.")):
         ax.axhline(level, color="0.45", ls=style, lw=0.9, label=text)
     if kind == "lift":
@@ -176,7 +189,7 @@ def normalised_figure(rows, kind: str, title: str | None = None):
     ax.set_ylabel(r"normalised terminal velocity $\bar v_t = \mu v_t n_t l_t / (Q_t E_0 - W_s)$")
     symbol = {"lift": r"$\bar F_l$", "viscous": r"$\bar F_v$", "stiffness": r"$\overline{YI}$"}[kind]
     ax.set_title(title or ("(a) " if panels == 2 else "") + r"$\bar v_t$ against " + symbol
-                 + "  (open circles: not steady at t_end)", fontsize=10)
+                 + "  (open: not steady, not converged or unstable)", fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig, data

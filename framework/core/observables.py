@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -45,7 +46,7 @@ class ShapeTracker:
         if self.scene.n_threads < 2:
             return
         x = self.scene.positions(q)[self.nodes]
-        distance, index = cKDTree(x).query(x, k=self.k)
+        distance, index = cKDTree(x).query(x, k=self.k, workers=numba.get_num_threads())
         other = self.thread_of[index] != self.thread_of[:, None]
         if not other.any():
             return

@@ -15,6 +15,9 @@ import os
 from gossamer.core.errors import GossamerError
 
 settled: tuple[int, str] | None = None  # (threads, why) once this process has chosen
+# Stencils per parallel task of a kernel that loops over stencils: tasks long enough (tens of
+# microseconds) to hide the dispatch, many enough to share out evenly.
+STENCILS_PER_TASK = 256
 
 
 def threads_asked(environ=os.environ) -> int | None:

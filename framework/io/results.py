@@ -50,22 +50,26 @@ def parse_value(text: str) -> Any:
         return text
 
 
-def flatten_summary(summary: dict[str, Any]) -> dict[str, Any]:
+def flatten_summary(summary: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """Every scalar of a summary.json; 3-vectors become ``<key>_x``, ``_y``, ``_z``.
 
-    Lists of strings (the active plugins) are joined with ``;``; tables and
-    other lists are left to summary.json.
+    Lists of strings (the active plugins) are joined with ``;``; a table of
+    scalars (the terminal solve's ``terminal``, the ``force_balance``) gives
+    ``<table>_<key>`` columns; deeper tables and other lists are left to summary.json.
     """
     flat: dict[str, Any] = {}
     for key, value in summary.items():
+        name = prefix + key
         if value is None or isinstance(value, (bool, int, float, str)):
-            flat[key] = value
+            flat[name] = value
         elif isinstance(value, (list, tuple)):
             if len(value) == 3 and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value):
                 for axis, v in zip("xyz", value):
-                    flat[f"{key}_{axis}"] = v
+                    flat[f"{name}_{axis}"] = v
             elif all(isinstance(v, str) for v in value):
-                flat[key] = ";".join(value)
+                flat[name] = ";".join(value)
+        elif isinstance(value, dict) and not prefix:
+            flat.update(flatten_summary(value, f"{key}_"))
     return flat
 
 

@@ -167,15 +167,17 @@ class Assembler:
         values = np.empty(self.n_values)
         scale = self.value_scale
         np.multiply(self.inertia_mass / step.dt ** 2, scale[: self.n_free], out=values[: self.n_free])
+        from gossamer.solve.kernels import scaled_into   # compiled: imported where it is used
+
+        checksum = values[: self.n_free].sum()
         for block, force, jac in self.evaluate_terms(q, step, jacobian=True):
             total += np.bincount(block.flat, weights=np.ravel(force), minlength=self.scene.ndof)
             if block.size:
-                span = slice(block.offset, block.offset + block.size)
-                np.multiply(np.ravel(jac), scale[span], out=values[span])
+                checksum += scaled_into(values, np.ravel(jac), scale, block.offset)
         r = self.inertia(q, step) - total
         scaled = r[self.free] / self.row_scale[self.free]
         # The sum is finite where every value is (it is cheaper than the test of each; checked on overflow).
-        finite = np.isfinite(values.sum()) or np.all(np.isfinite(values))
+        finite = np.isfinite(checksum) or np.all(np.isfinite(values))
         if not (np.all(np.isfinite(scaled)) and finite):
             self.raise_non_finite(q, step)
         return scaled, values
@@ -247,3 +249,4 @@ class Assembler:
             keep &= self.lean_keep
         return sp.coo_matrix((values[keep], (self.coo_rows[keep], self.coo_cols[keep])),
                              shape=(self.n_free, self.n_free)).tocsr()
+

@@ -12,12 +12,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
+from gossamer.core.threads import STENCILS_PER_TASK as CHUNK
 from gossamer_plugins.vec3 import add, div, dot, row, store, sub
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, parallel=True, error_model="numpy")
 def rft_forces(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_perp, d_eta,
                tangent_jacobian, jacobian):
     """RFT drag F_k = -dl_k [eta_perp v_k + (eta_par - eta_perp) t_k t_k^T v_k] and dF/dq (paper, Eq. RFT).
@@ -31,14 +32,24 @@ def rft_forces(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_p
     J (n, 3m, 3m) in N/m (empty (0, 3m, 3m) without ``jacobian``).
     """
     n, m = nodes.shape
-    n_e = heads.shape[0]
     F = np.zeros((n, 3 * m))
     J = np.zeros((n if jacobian else 0, 3 * m, 3 * m))
+    for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
+        _rft_forces_range(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_perp, d_eta,
+                          tangent_jacobian, jacobian, F, J, task * CHUNK, min((task + 1) * CHUNK, n))
+    return F, J
+
+
+@njit(cache=True, error_model="numpy")
+def _rft_forces_range(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_perp, d_eta,
+                      tangent_jacobian, jacobian, F, J, start, stop):
+    """The stencils start <= k < stop of :func:`rft_forces`, into F and J."""
+    n_e = heads.shape[0]
     te = np.empty((n_e, 3))
     le = np.empty(n_e)
     u = (u_air[0], u_air[1], u_air[2])
     r0 = 3 * c
-    for k in range(n):
+    for k in range(start, stop):
         s = (0.0, 0.0, 0.0)
         for q in range(n_e):
             ev = sub(row(x_tangent, nodes[k, heads[q]]), row(x_tangent, nodes[k, tails[q]]))
@@ -78,4 +89,3 @@ def rft_forces(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_p
                     val = (DP[j] - dpt * tq[j]) / le[q]
                     J[k, r0 + i, ch + j] += val
                     J[k, r0 + i, ct + j] -= val
-    return F, J

@@ -21,8 +21,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
+from gossamer.core.threads import STENCILS_PER_TASK as CHUNK
 from gossamer_plugins.vec3 import add, cross, div, dot, row, store, sub
 
 __all__ = [
@@ -148,7 +149,7 @@ def initial_directors(tangent, first, n_per):
     return a1
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, parallel=True, error_model="numpy")
 def stretch_forces(x, edge_nodes, rest, EA, jacobian):
     """Stretching force F = -dE/dq and dF/dq of E = 1/2 EA L (|e|/L - 1)^2 (paper, Eq. 3).
 
@@ -159,7 +160,15 @@ def stretch_forces(x, edge_nodes, rest, EA, jacobian):
     n = edge_nodes.shape[0]
     F = np.empty((n, 6))
     J = np.empty((n if jacobian else 0, 6, 6))
-    for i in range(n):
+    for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
+        _stretch_forces_range(x, edge_nodes, rest, EA, jacobian, F, J, task * CHUNK, min((task + 1) * CHUNK, n))
+    return F, J
+
+
+@njit(cache=True, error_model="numpy")
+def _stretch_forces_range(x, edge_nodes, rest, EA, jacobian, F, J, start, stop):
+    """The stencils start <= i < stop of :func:`stretch_forces`, into F and J."""
+    for i in range(start, stop):
         e = sub(row(x, edge_nodes[i, 1]), row(x, edge_nodes[i, 0]))
         length = math.sqrt(dot(e, e))
         t = div(e, length)
@@ -181,7 +190,6 @@ def stretch_forces(x, edge_nodes, rest, EA, jacobian):
                     J[i, 3 + r, 3 + s] = -h
                     J[i, r, 3 + s] = h
                     J[i, 3 + r, s] = h
-    return F, J
 
 
 # Edge coordinates y = [e(3), theta_e, f(3), theta_f] of the stencil q = [x0, theta_e, x1, theta_f, x2]:
@@ -208,7 +216,7 @@ def _mixed(h, col, m, kb_m, te, tf, w, chi, ne, nf):
         h[col, 4 + i] = h[4 + i, col]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, parallel=True, error_model="numpy")
 def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_ref,
                       kappa_bar, twist_bar, l_k, EI, GJ, bending, twisting, jacobian):
     """Bending and twisting force F = -dE/dq and dF/dq at the internal nodes (Bergou 2010).
@@ -227,11 +235,22 @@ def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_r
     n = bend_nodes.shape[0]
     F = np.empty((n, 11))
     J = np.empty((n if jacobian else 0, 11, 11))
+    for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
+        _bend_twist_forces_range(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_ref, kappa_bar,
+                                 twist_bar, l_k, EI, GJ, bending, twisting, jacobian, F, J,
+                                 task * CHUNK, min((task + 1) * CHUNK, n))
+    return F, J
+
+
+@njit(cache=True, error_model="numpy")
+def _bend_twist_forces_range(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_ref, kappa_bar,
+                             twist_bar, l_k, EI, GJ, bending, twisting, jacobian, F, J, start, stop):
+    """The stencils start <= k < stop of :func:`bend_twist_forces`, into F and J."""
     g1, g2, gt, gy = np.zeros(8), np.zeros(8), np.zeros(8), np.zeros(8)
     hb, ht, hy = np.zeros((8, 8)), np.zeros((8, 8)), np.zeros((8, 8))
     grad = np.empty(11)
     w = np.empty((16, 3))  # rows: tt, te, tf, kb, cross products, frames, scratch
-    for k in range(n):
+    for k in range(start, stop):
         x0, x1, x2 = row(x, bend_nodes[k, 0]), row(x, bend_nodes[k, 1]), row(x, bend_nodes[k, 2])
         e, f = e_idx[k], f_idx[k]
         ev, fv = sub(x1, x0), sub(x2, x1)
@@ -385,4 +404,3 @@ def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_r
                 J[k, c, 8 + i] = -hf
             J[k, c, 3] = -hy[c, 3]
             J[k, c, 7] = -hy[c, 7]
-    return F, J
