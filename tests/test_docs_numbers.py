@@ -79,4 +79,32 @@ def test_the_stability_table_is_what_the_matrix_gives(tmp_path):
     assert done.returncode == 0, done.stdout + done.stderr
     expected = stability_rows(page.read_text())
     assert len(expected) == 30                         # the header, its rule and the 28 cases
-    assert stability_rows(copy.read_text()) == expected
+    fresh = stability_rows(copy.read_text())
+    assert [same_but_digits(a, b) for a, b in zip(fresh, expected)] == [True] * len(expected), \
+        [(a[0], a[-2], b[-2]) for a, b in zip(fresh, expected) if not same_but_digits(a, b)]
+
+
+NUMBER = re.compile(r"[-+]?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
+
+
+def same_but_digits(fresh: list[str], page: list[str], rtol: float = 2e-3) -> bool:
+    """The same cells, their numbers within rtol: the violent cases (32 uniform threads from 0.1 mm apart)
+    are chaotic in their last digits; two runs of the same code under different machine load gave v_z =
+    0.06682 and 0.06686 m/s (6e-4)."""
+    if len(fresh) != len(page):
+        return False
+    for a, b in zip(fresh, page):
+        if NUMBER.sub("#", a) != NUMBER.sub("#", b):
+            return False
+        for x, y in zip(NUMBER.findall(a), NUMBER.findall(b)):
+            if abs(float(x) - float(y)) > rtol * max(abs(float(x)), abs(float(y))):
+                return False
+    return True
+
+
+def test_the_steady_state_tables_of_the_results_page_are_those_of_the_campaigns():
+    """docs/scripts/steady_results.py rewrites every table of the steady-state sections of
+    docs/results.md from the campaigns' CSVs (docs/results/steady/); the page must be what it writes."""
+    done = subprocess.run([sys.executable, "docs/scripts/steady_results.py", "--check", "docs/results.md"],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert done.returncode == 0, done.stdout + done.stderr

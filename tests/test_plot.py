@@ -36,13 +36,18 @@ def is_png(path):
     return path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 5000
 
 
+def campaign(tmp_path_factory, name: str, sweep: str):
+    """The campaign directory of ``sweep`` (its base: the tiny case), run once."""
+    tmp = tmp_path_factory.mktemp(name)
+    (tmp / "tiny.toml").write_text(TINY)
+    (tmp / f"{name}.sweep.toml").write_text(sweep)
+    run_sweep(tmp / f"{name}.sweep.toml", tmp / "out", echo=False)
+    return tmp / "out"
+
+
 @pytest.fixture(scope="module")
 def lift_campaign(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("lift")
-    (tmp / "tiny.toml").write_text(TINY)
-    (tmp / "lift.sweep.toml").write_text(LIFT)
-    run_sweep(tmp / "lift.sweep.toml", tmp / "out", echo=False)
-    return tmp / "out"
+    return campaign(tmp_path_factory, "lift", LIFT)
 
 
 def test_lift_figure_shows_every_case_with_its_v_bar(lift_campaign, tmp_path):
@@ -154,11 +159,7 @@ figure = "lift"
 
 @pytest.fixture(scope="module")
 def terminal_campaign(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("terminal")
-    (tmp / "tiny.toml").write_text(TINY)
-    (tmp / "terminal.sweep.toml").write_text(TERMINAL)
-    run_sweep(tmp / "terminal.sweep.toml", tmp / "out", echo=False)
-    return tmp / "out"
+    return campaign(tmp_path_factory, "terminal", TERMINAL)
 
 
 def test_a_terminal_campaign_records_the_steady_state_of_every_case(terminal_campaign):

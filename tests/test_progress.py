@@ -61,7 +61,7 @@ def test_a_run_on_a_terminal_shows_a_live_bar(tmp_path):
                          environment())
     assert "run:" in text and "\r" in text                  # the bar, redrawn in place
     assert "t=0.3/0.3 s" in text and "newton=" in text      # its last state: t against t_end, the step
-    assert "t=0.1" not in text.replace("t=0.1/", "")        # no plain progress lines besides the bar
+    assert "/0.3 s  dt=" not in text                        # no plain progress lines besides the bar
 
 
 def test_captured_output_gets_plain_lines_and_quiet_gets_none(tmp_path):

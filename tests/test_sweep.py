@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
@@ -17,6 +18,7 @@ from gossamer.io.results import ResultsTable, read_results
 from gossamer.apps.sweep import list_cases, load_sweep, run_sweep
 from tiny import tiny_case
 
+ROOT = Path(__file__).resolve().parent.parent
 GOSSAMER = [sys.executable, "-m", "gossamer.apps.cli"]
 MPIRUN = shutil.which("mpirun") or ("/usr/bin/mpirun" if os.path.exists("/usr/bin/mpirun") else None)
 
@@ -371,3 +373,11 @@ def test_case_ids_that_look_like_numbers_stay_text(tmp_path):
     for ident in ("1e5663822654", "000123456789", "12345678901e"):
         table.add({"case_id": ident, "status": "finished", "x": 1.0})
     assert [r["case_id"] for r in read_results(path)] == ["1e5663822654", "000123456789", "12345678901e"]
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "cases").glob("*/*.sweep.toml")), ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_every_sweep_file_of_the_project_expands_into_valid_cases(path):
+    """The campaigns of cases/paper and cases/steady load, and every case of theirs validates."""
+    plan = load_sweep(path)
+    assert plan.tasks and all(task.error is None for task in plan.tasks), \
+        [task.error for task in plan.tasks if task.error][:1]

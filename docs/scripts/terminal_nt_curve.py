@@ -10,7 +10,8 @@ script resumes); --plot redraws the figure from the CSV alone.
     .venv/bin/python docs/scripts/terminal_nt_curve.py --plot          # draw only
 
 The curve uses N_t = nodes_for(n_t); rows at other N_t (``--nodes``) sit in the CSV beside it
-and are drawn as crosses.
+and are drawn as crosses. ``--distribution`` takes the charge rules: tip, uniform (the line
+density, converged in N_t) and equal (the paper's literal equal share per node).
 """
 
 from __future__ import annotations
@@ -36,8 +37,8 @@ COLUMNS = ["distribution", "F_l_bar", "n_t", "N_t", "Q_t", "status", "v_t", "v_b
 
 
 def nodes_for(distribution: str, n_t: int) -> int:
-    """N_t: 100 (the paper's) where affordable; uniform charge puts a charge on every node, so
-    its Coulomb pairs grow as (n_t N_t)^2 and N_t is lowered for many threads."""
+    """N_t: 100 (the paper's) where affordable; uniform (and equal) charge puts a charge on every
+    node, so its Coulomb pairs grow as (n_t N_t)^2 and N_t is lowered for many threads."""
     if distribution == "tip" or n_t <= 8:
         return 100
     return 50 if n_t <= 16 else 25
@@ -45,8 +46,9 @@ def nodes_for(distribution: str, n_t: int) -> int:
 
 def solve(distribution: str, lift: float, n_t: int, nodes: int) -> dict:
     Q = lift * W_S / E0
-    case = load_case(ROOT / "cases" / "paper" / f"multi_thread_{distribution}.toml",
+    case = load_case(ROOT / "cases" / "paper" / "multi_thread_tip.toml",
                      [f"threads.count={n_t}", f"threads.nodes={nodes}", f"charge.total={Q!r}",
+                      f'charge.distribution="{distribution}"',
                       'time.mode="terminal"', "output.vtk=false", "output.progress=0.0"])
     wall = time.perf_counter()
     s = Simulation(case, None, echo=False).run()
@@ -82,9 +84,9 @@ def plot(rows) -> None:
     import matplotlib.pyplot as plt
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
-    styles = {"tip": "o-", "uniform": "s--"}
+    styles = {"tip": "o-", "uniform": "s--", "equal": "d:"}
     colours = dict(zip(LIFTS, ["tab:blue", "tab:orange", "tab:green"]))
-    for distribution in ("tip", "uniform"):
+    for distribution in ("tip", "uniform", "equal"):
         for lift in LIFTS:
             pts = sorted((int(r["n_t"]), float(r["v_bar"]), float(r["tip_spread"]), str(r["stable"]) == "True")
                          for r in rows if r["distribution"] == distribution and float(r["F_l_bar"]) == lift

@@ -50,8 +50,9 @@ class Track:
 
 
 def case_for(distribution: str, n_t: int, nodes: int, extra=()):
-    sets = [f"threads.count={n_t}", f"threads.nodes={nodes}", "output.vtk=false", "output.progress=0.0", *extra]
-    return load_case(ROOT / "cases" / "paper" / f"multi_thread_{distribution}.toml", sets)
+    sets = [f"threads.count={n_t}", f"threads.nodes={nodes}", f'charge.distribution="{distribution}"',
+            "output.vtk=false", "output.progress=0.0", *extra]
+    return load_case(ROOT / "cases" / "paper" / "multi_thread_tip.toml", sets)
 
 
 def march(distribution: str, n_t: int, nodes: int, t_end: float, settle: float, perturb: float = 0.0,

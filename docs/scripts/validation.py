@@ -13,8 +13,6 @@ the suite asserts come from the same run. No timings are written: the blocks are
 
 from __future__ import annotations
 
-import argparse
-import difflib
 import math
 import sys
 from pathlib import Path
@@ -23,7 +21,10 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "docs" / "scripts"))
 import test_elastic as elastic  # noqa: E402
+import blocks  # noqa: E402
+from blocks import table  # noqa: E402
 from test_validation import (G, L_T, M_S, MU, Q_S, R_S, R_T, RHO, eta_parallel, rigid_thread,  # noqa: E402
                              run, single, two_threads_opening)
 
@@ -43,11 +44,6 @@ def section(function):
 def below(value: float) -> str:
     """A round-off-level measurement as the power of ten above it: 'below 1e-15', or 'exactly 0'."""
     return f"below 1e{math.ceil(math.log10(abs(value)))}" if value else "exactly 0"
-
-
-def table(header: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join("---" for _ in header) + " |"]
-    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
 @section
@@ -194,59 +190,5 @@ def run_case(file: str, sets: list[str]):
     return sim, summary
 
 
-def markers(name: str) -> tuple[str, str]:
-    return f"<!-- BEGIN validation {name} -->", f"<!-- END validation {name} -->"
-
-
-def block_of(text: str, name: str) -> str:
-    begin, end = markers(name)
-    if begin not in text or end not in text:
-        raise SystemExit(f"the page has no block {begin} ... {end}")
-    return text.split(begin, 1)[1].split(end, 1)[0].strip("\n")
-
-
-def replace_block(text: str, name: str, body: str) -> str:
-    begin, end = markers(name)
-    head, rest = text.split(begin, 1)
-    return f"{head}{begin}\n{body}\n{end}{rest.split(end, 1)[1]}"
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--doc", type=Path, help="write the sections into this page")
-    p.add_argument("--check", type=Path, help="compare the sections with this page; exit 1 on a difference")
-    p.add_argument("--only", help="comma-separated sections: " + ", ".join(SECTIONS))
-    args = p.parse_args(argv)
-    names = [n.strip() for n in args.only.split(",")] if args.only else list(SECTIONS)
-    unknown = [n for n in names if n not in SECTIONS]
-    if unknown:
-        p.error(f"unknown section {unknown[0]!r}; sections: {', '.join(SECTIONS)}")
-    page = args.doc or args.check
-    text = page.read_text() if page else ""
-    if page:
-        for name in names:
-            block_of(text, name)                        # a missing block is an error before any run
-    changed = []
-    for name in names:
-        body = SECTIONS[name]()
-        if args.check:
-            old = block_of(text, name)
-            if old != body:
-                changed.append(name)
-                sys.stdout.writelines(difflib.unified_diff(old.splitlines(True), body.splitlines(True),
-                                                           f"{page} ({name})", "now"))
-                print()
-        elif args.doc:
-            text = replace_block(text, name, body)
-        else:
-            print(f"## {name}\n\n{body}\n")
-    if args.doc:
-        args.doc.write_text(text)
-    if changed:
-        print(f"{len(changed)} section(s) differ from {page}: {', '.join(changed)}", file=sys.stderr)
-        return 1
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(blocks.main(SECTIONS, "validation", __doc__.split("\n\n")[0]))

@@ -87,6 +87,12 @@ def is_steady(row: dict) -> bool | None:
     return v if isinstance(v, bool) else None
 
 
+def group_order(row: dict) -> tuple:
+    """Groups in the order of their number of threads, then charge distribution."""
+    n = number(value(row, "n_t", "threads.count"))
+    return (math.inf if math.isnan(n) else n, str(value(row, "distribution", "charge.distribution")))
+
+
 def group_label(row: dict) -> str:
     n = value(row, "n_t", "threads.count")
     dist = value(row, "distribution", "charge.distribution")
@@ -141,7 +147,7 @@ def normalised_figure(rows, kind: str, title: str | None = None):
     fig, axes = plt.subplots(1, panels, figsize=(6.4 * panels, 4.8), squeeze=False)
     ax = axes[0][0]
     data = []
-    for label, members in sorted(groups.items()):
+    for label, members in sorted(groups.items(), key=lambda item: group_order(item[1][0])):
         members.sort(key=lambda r: number(value(r, x_name)))
         xs = [number(value(r, x_name)) for r in members]
         ys = [v_bar(r) for r in members]
