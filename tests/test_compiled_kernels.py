@@ -32,19 +32,21 @@ STATES = ("straight", "bent", "twisted")
 
 
 def case(threads, distribution):
-    return {"threads": {"count": threads, "nodes": 9, "length": 0.05, "spacing": 1e-3 if threads < 10 else 1e-4},
+    return {"threads": {"count": threads, "nodes": 9, "length": 0.05, "spacing": 1e-3 if threads < 10 else 1e-4 if threads < 100 else 1e-5},
             "air": {"velocity": [0.01, -0.02, 0.03]},
             "charge": {"total": 2e-9, "distribution": distribution},
             "field": {"model": "morley"}}
 
 
-# 40 threads: 360 bend stencils, more than one parallel task of the kernels (STENCILS_PER_TASK).
-SCENES = {(n, d): case(n, d) for n in (1, 3, 8, 40) for d in ("tip", "uniform")}
+# 40 threads: 360 bend stencils, more than one task of the kernels (STENCILS_PER_TASK) but done serially;
+# 240 threads: 2,160, enough for the kernels to share their tasks out (PARALLEL_FROM).
+SCENES = {(n, d): case(n, d) for n in (1, 3, 8, 40) for d in ("tip", "uniform")} | {(240, "tip"): case(240, "tip")}
 
 
-def assert_close(actual, expected, what):
+def assert_close(actual, expected, what, floor=np.finfo(float).tiny):
+    """Agreement to RTOL of the largest entry, or of ``floor`` where that is smaller."""
     expected = np.asarray(expected)
-    scale = max(float(np.max(np.abs(expected))), np.finfo(float).tiny) if expected.size else 1.0
+    scale = max(float(np.max(np.abs(expected))), floor) if expected.size else 1.0
     assert actual.shape == expected.shape, what
     err = float(np.max(np.abs(actual - expected))) if expected.size else 0.0
     assert err <= RTOL * scale, f"{what}: max difference {err:.3e}, {err / scale:.2e} of the largest entry"
@@ -74,7 +76,7 @@ def test_elastic_rod_matches_numpy_reference(key, state, carried):
             assert_blocks_close(term.evaluate(q, step, jacobian), rod_reference.evaluate_reference(term, q, step, jacobian),
                                 f"{key} {state} seed {seed} jacobian={jacobian}")
         for got, want, name in zip(term.frames(q), rod_reference.frames_reference(term, q), ("t", "a1", "m1", "m2", "ref_twist")):
-            assert_close(got, want, f"frames {name}")
+            assert_close(got, want, f"frames {name}", floor=1.0)   # unit vectors and angles (rad): of order 1
 
 
 @pytest.mark.parametrize("config", [{"twist": False}, {"bending": False}, {"twist": False, "bending": False}])

@@ -88,9 +88,11 @@ def plot(rows) -> None:
     colours = dict(zip(LIFTS, ["tab:blue", "tab:orange", "tab:green"]))
     for distribution in ("tip", "uniform", "equal"):
         for lift in LIFTS:
-            pts = sorted((int(r["n_t"]), float(r["v_bar"]), float(r["tip_spread"]), str(r["stable"]) == "True")
+            # Solves that did not converge are drawn open too, at the state they reached.
+            pts = sorted((int(r["n_t"]), float(r["v_bar"]), float(r["tip_spread"]),
+                          str(r["stable"]) == "True" and r["status"] == "finished")
                          for r in rows if r["distribution"] == distribution and float(r["F_l_bar"]) == lift
-                         and r["status"] == "finished" and int(r["N_t"]) == nodes_for(distribution, int(r["n_t"])))
+                         and r["v_bar"] not in ("", None) and int(r["N_t"]) == nodes_for(distribution, int(r["n_t"])))
             if not pts:
                 continue
             n, v, s, stable = zip(*pts)
@@ -114,10 +116,11 @@ def plot(rows) -> None:
         a.axvline(8, color="0.7", lw=0.8, zorder=0)
         a.grid(alpha=0.3)
     ax.set_ylabel("v_bar = mu v_t n_t l_t / (Q_t E0 - W_s)")
-    ax.set_title("terminal velocity (the paper stopped at n_t = 8; open: not shown stable)", fontsize=9)
+    ax.set_title("terminal velocity (the paper stopped at n_t = 8; open: not converged or not shown stable)",
+                 fontsize=8)
     bx.set_ylabel("tip spread / l_t")
     bx.set_title("cone: largest horizontal tip distance")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6, loc="upper right", ncol=2)
     fig.tight_layout()
     PNG.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(PNG, dpi=120)

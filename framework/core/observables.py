@@ -11,6 +11,8 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+QUERY_THREADS_FROM = 1_000  # nodes from which the closest-approach query runs on every thread (benchmarks/thresholds.md)
+
 def steady_state(t: np.ndarray, vz: np.ndarray, window: float, rtol: float, v_floor: float) -> dict:
     """Terminal velocity: v_z is steady once its spread over the last ``window`` seconds
     stays below rtol * max(|v_z|, v_floor); steady_time is when v_z last left that band."""
@@ -46,7 +48,8 @@ class ShapeTracker:
         if self.scene.n_threads < 2:
             return
         x = self.scene.positions(q)[self.nodes]
-        distance, index = cKDTree(x).query(x, k=self.k, workers=numba.get_num_threads())
+        workers = numba.get_num_threads() if len(x) >= QUERY_THREADS_FROM else 1
+        distance, index = cKDTree(x).query(x, k=self.k, workers=workers)
         other = self.thread_of[index] != self.thread_of[:, None]
         if not other.any():
             return

@@ -18,6 +18,9 @@ settled: tuple[int, str] | None = None  # (threads, why) once this process has c
 # Stencils per parallel task of a kernel that loops over stencils: tasks long enough (tens of
 # microseconds) to hide the dispatch, many enough to share out evenly.
 STENCILS_PER_TASK = 256
+# Stencils from which such a kernel hands its tasks to the threads at all: below, waking the thread pool
+# costs more than the second core saves (benchmarks/thresholds.md).
+PARALLEL_FROM = 8 * STENCILS_PER_TASK
 
 
 def threads_asked(environ=os.environ) -> int | None:

@@ -14,6 +14,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from gossamer.core.threads import PARALLEL_FROM
 from gossamer.core.threads import STENCILS_PER_TASK as CHUNK
 from gossamer_plugins.vec3 import add, div, dot, row, store, sub
 
@@ -34,9 +35,13 @@ def rft_forces(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_p
     n, m = nodes.shape
     F = np.zeros((n, 3 * m))
     J = np.zeros((n if jacobian else 0, 3 * m, 3 * m))
-    for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
+    if n < PARALLEL_FROM:                            # too little work to share out
         _rft_forces_range(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_perp, d_eta,
-                          tangent_jacobian, jacobian, F, J, task * CHUNK, min((task + 1) * CHUNK, n))
+                          tangent_jacobian, jacobian, F, J, 0, n)
+    else:
+        for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
+            _rft_forces_range(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_perp, d_eta,
+                              tangent_jacobian, jacobian, F, J, task * CHUNK, min((task + 1) * CHUNK, n))
     return F, J
 
 

@@ -23,6 +23,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
+from gossamer.core.threads import PARALLEL_FROM
 from gossamer.core.threads import STENCILS_PER_TASK as CHUNK
 from gossamer_plugins.vec3 import add, cross, div, dot, row, store, sub
 
@@ -160,8 +161,11 @@ def stretch_forces(x, edge_nodes, rest, EA, jacobian):
     n = edge_nodes.shape[0]
     F = np.empty((n, 6))
     J = np.empty((n if jacobian else 0, 6, 6))
-    for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
-        _stretch_forces_range(x, edge_nodes, rest, EA, jacobian, F, J, task * CHUNK, min((task + 1) * CHUNK, n))
+    if n < PARALLEL_FROM:                            # too little work to share out
+        _stretch_forces_range(x, edge_nodes, rest, EA, jacobian, F, J, 0, n)
+    else:
+        for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
+            _stretch_forces_range(x, edge_nodes, rest, EA, jacobian, F, J, task * CHUNK, min((task + 1) * CHUNK, n))
     return F, J
 
 
@@ -235,10 +239,15 @@ def bend_twist_forces(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_r
     n = bend_nodes.shape[0]
     F = np.empty((n, 11))
     J = np.empty((n if jacobian else 0, 11, 11))
-    for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
+    if n < PARALLEL_FROM:                            # too little work to share out
         _bend_twist_forces_range(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_ref, kappa_bar,
                                  twist_bar, l_k, EI, GJ, bending, twisting, jacobian, F, J,
-                                 task * CHUNK, min((task + 1) * CHUNK, n))
+                                 0, n)
+    else:
+        for task in prange((n + CHUNK - 1) // CHUNK):   # each stencil's rows by one thread
+            _bend_twist_forces_range(x, theta, bend_nodes, e_idx, f_idx, m1, m2, ref_twist, t_ref, kappa_bar,
+                                     twist_bar, l_k, EI, GJ, bending, twisting, jacobian, F, J,
+                                     task * CHUNK, min((task + 1) * CHUNK, n))
     return F, J
 
 
