@@ -35,3 +35,17 @@ def test_assembled_jacobian_matches_central_differences_of_the_residual(coulomb)
         Jd = Jd + assembler.jacobian_action(q, step, d)
     assert np.linalg.norm(Jd - fd) < 1e-6 * np.linalg.norm(fd)
     np.testing.assert_allclose(residual, assembler.residual(q, step), rtol=0, atol=1e-12 * np.abs(residual).max())
+
+
+@pytest.mark.parametrize("n", [1_000, 300_000])   # below and above PARALLEL_VALUES
+def test_the_jacobian_values_are_scaled_into_their_place_serial_or_in_parallel(n):
+    from gossamer.solve.kernels import PARALLEL_VALUES, scaled_into
+
+    assert (n < PARALLEL_VALUES) == (n == 1_000)
+    rng = np.random.default_rng(7)
+    values, scale, offset = rng.standard_normal(n), rng.random(n + 5), 5
+    out = np.full(n + 5, np.nan)
+    total = scaled_into(out, values, scale, offset)
+    np.testing.assert_array_equal(out[offset:], values * scale[offset:])   # each product exactly
+    assert np.isnan(out[:offset]).all()                                    # nothing outside the block
+    assert total == pytest.approx(np.sum(values * scale[offset:]), rel=1e-12, abs=1e-9)

@@ -13,6 +13,7 @@ from scipy.spatial import cKDTree
 
 QUERY_THREADS_FROM = 1_000  # nodes from which the closest-approach query runs on every thread (benchmarks/thresholds.md)
 
+
 def steady_state(t: np.ndarray, vz: np.ndarray, window: float, rtol: float, v_floor: float) -> dict:
     """Terminal velocity: v_z is steady once its spread over the last ``window`` seconds
     stays below rtol * max(|v_z|, v_floor); steady_time is when v_z last left that band."""
