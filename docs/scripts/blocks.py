@@ -55,8 +55,8 @@ def main(sections: dict, kind: str, description: str, argv=None) -> int:
             old = block_of(text, kind, name)
             if old != body:
                 changed.append(name)
-                sys.stdout.writelines(difflib.unified_diff(old.splitlines(True), body.splitlines(True),
-                                                           f"{page} ({name})", "now"))
+                sys.stdout.writelines(difflib.unified_diff((old + "\n").splitlines(True),
+                                                           (body + "\n").splitlines(True), f"{page} ({name})", "now"))
                 print()
         elif args.doc:
             text = replace_block(text, kind, name, body)

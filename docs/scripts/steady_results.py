@@ -54,9 +54,14 @@ def cell(row: dict | None, key: str = "v_bar", digits: int = 3) -> str:
     return text if answered(row) else f"({text})"
 
 
+def key(value):
+    """A parameter value as a key: floats to 6 significant digits (1.5 is the sweep's 1.4999999999999998)."""
+    return float(f"{value:.6g}") if isinstance(value, float) else value
+
+
 def by(rows, *keys):
-    """Rows keyed by the values of ``keys`` (floats to 6 digits: 1.5 is the sweep's 1.4999999999999998)."""
-    return {tuple(round(r[k], 6) if isinstance(r[k], float) else r[k] for k in keys): r for r in rows}
+    """Rows keyed by the values of ``keys``."""
+    return {tuple(key(r[k]) for k in keys): r for r in rows}
 
 
 def slope(rows, low: float = 1.5) -> float:
@@ -71,7 +76,7 @@ def slope(rows, low: float = 1.5) -> float:
 @section
 def lift() -> str:
     rows = rows_of("lift")
-    lifts = sorted({round(r["F_l_bar"], 6) for r in rows})
+    lifts = sorted({key(r["F_l_bar"]) for r in rows})
     counts = sorted({r["threads.count"] for r in rows})
     index = by(rows, "charge.distribution", "threads.count", "F_l_bar")
     out = []
@@ -110,8 +115,7 @@ def lift_shape() -> str:
 def plateau(campaign: str, parameter: str, label: str) -> str:
     rows = rows_of(campaign)
     index = by(rows, "charge.distribution", "threads.count", parameter)
-    values = sorted({round(r[parameter], 6) if isinstance(r[parameter], float) else r[parameter]
-                     for r in rows})
+    values = sorted({key(r[parameter]) for r in rows})
     counts = sorted({r["threads.count"] for r in rows})
     out = []
     for rule in ("tip", "uniform"):
@@ -143,7 +147,7 @@ def resolution() -> str:
     out = []
     for rule in ("tip", "uniform"):
         for n in sorted({r["threads.count"] for r in rows}):
-            for f in sorted({round(r["F_l_bar"], 6) for r in rows}):
+            for f in sorted({key(r["F_l_bar"]) for r in rows}):
                 line = [rule, str(n), f"{f:g}"]
                 got = [index.get((rule, n, f, k)) for k in (50, 100, 200)]
                 line += [cell(r, "v_bar", 5) for r in got]
@@ -199,7 +203,7 @@ def threads() -> str:
     N_t of its curve (in a row of its own), the other resolutions in rows marked with their N_t."""
     rows = read_results(ROOT / "docs" / "results" / "terminal_nt.csv")
     counts = sorted({r["n_t"] for r in rows})
-    index = {(r["distribution"], round(r["F_l_bar"], 6), r["n_t"], r["N_t"]): r for r in rows}
+    index = {(r["distribution"], key(r["F_l_bar"]), r["n_t"], r["N_t"]): r for r in rows}
 
     def answer(r):
         return r["status"] == "finished" and r["stable"] is not False
