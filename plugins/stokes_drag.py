@@ -20,7 +20,9 @@ class StokesDrag(ForceTerm):
 
     @classmethod
     def left_out(cls, scene):
-        return "no [air] section" if not scene.case.has("air") else None
+        from gossamer_plugins.rft.term import drag_left_out
+
+        return drag_left_out(scene)
 
     def __init__(self, scene, config=None):
         super().__init__(scene, config)

@@ -57,7 +57,7 @@ def test_run_says_which_terms_it_left_out_and_why(tmp_path):
     assert "left out: electrostatic_lift (no charged node)" in result.stderr
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["plugins"] == ["gravity", "elastic_rod"]
-    assert set(summary["left_out"]) == {"rft_drag", "stokes_drag", "coulomb", "electrostatic_lift"}
+    assert set(summary["left_out"]) == {"rft_drag", "stokes_drag", "slender_body", "coulomb", "electrostatic_lift"}
 
 
 @pytest.mark.parametrize("text, fragment", [

@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "docs" / "scripts"))
 import test_elastic as elastic  # noqa: E402
+import test_slender_body as hydro  # noqa: E402
 import blocks  # noqa: E402
 from blocks import table  # noqa: E402
 from test_validation import (G, L_T, M_S, MU, Q_S, R_S, R_T, RHO, eta_parallel, rigid_thread,  # noqa: E402
@@ -176,6 +177,31 @@ def lagged_tangent() -> str:
         rows.append(["lagged" if lagged else "exact", str(s["steps"]), str(s["newton_iterations"]),
                      f"{s['final_velocity'][2]:.5f}"])
     return table(["tangent", "steps", "Newton iterations", "v_z at 1 s (m/s)"], rows)
+
+
+@section
+def slender_body_thread() -> str:
+    rows = []
+    for direction in ("axial", "normal"):
+        reference = hydro.drag_per_thread(direction, hydro.L, hydro.A, hydro.MU, hydro.PANELS)
+        errors = hydro.isolated_errors(direction)
+        rft = hydro.filaments(100)[0]
+        rft_drag = (rft.eta_par if direction == "axial" else rft.eta_perp) * hydro.L
+        rows.append([direction, f"{reference * 1e6:.5f}", f"{hydro.cylinder_asymptote(direction) * 1e6:.5f}",
+                     f"{rft_drag * 1e6:.5f}", *(f"{100 * e:.2f} %" for e in errors)])
+    return table(["motion", "panel model (uN at 1 m/s)", "cylinder asymptotics", "RFT (the paper's)",
+                  "N_t = 50", "N_t = 100", "N_t = 200"], rows)
+
+
+@section
+def slender_body_pair() -> str:
+    rows = []
+    for separation in (0.05, 0.01, 0.001):
+        for direction in ("axial", "normal", "binormal"):
+            ratio, errors = hydro.interaction_errors(direction, separation)
+            rows.append([f"{separation * 1e3:g} mm", direction, f"{ratio:.4f}", *(f"{e:.1e}" for e in errors)])
+    return table(["distance", "motion", "drag of a pair / isolated (panel model)", "error at N_t = 100",
+                  "N_t = 200"], rows)
 
 
 def run_case(file: str, sets: list[str]):

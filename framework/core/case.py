@@ -94,6 +94,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "viscosity": Key("float", 18.37e-6, "Pa s", "dynamic viscosity mu of air", positive,
                          plausible=(1e-10, 1.0)),
         "velocity": Key("vector", [0.0, 0.0, 0.0], "m/s", "uniform background air velocity (wind, updraft)"),
+        "hydrodynamics": Key("str", "rft", "-", "drag model: rft (local Resistive Force Theory, the paper's) or "
+                             "slender_body (Lighthill's slender-body theory with the interactions along and "
+                             "between the threads and the spider, docs/hydrodynamics.md)", None,
+                             ("rft", "slender_body")),
     },
     "field": {
         "model": Key("str", "morley", "-", "registered field model (see `gossamer plugins`)"),

@@ -128,6 +128,8 @@ class MatrixFreeTerm(ForceTerm):
     # Whether the matrix-free part is symmetric (a potential's Hessian): then the solver
     # can apply the operator's transpose, which some PETSc solvers need (newtontr).
     action_symmetric: ClassVar[bool] = False
+    # Whether the matrix-free part depends on dt (a drag: a velocity derivative / dt), not on the positions only.
+    action_damps: ClassVar[bool] = False
 
     def block_has_jacobian(self, index: int) -> bool:
         """Whether stencil block ``index`` has COO Jacobian values (False: it is applied by the action)."""

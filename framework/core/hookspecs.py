@@ -69,7 +69,7 @@ def gossamer_register_forces(registry):
     A term that applies part of its Jacobian as an action instead of COO
     values subclasses :class:`gossamer.MatrixFreeTerm` (``has_action``,
     ``block_has_jacobian``, ``jacobian_action``; optionally
-    ``action_symmetric``, ``lean_dropped``, ``ring_rows``, ``method_note``).
+    ``action_symmetric``, ``action_damps``, ``lean_dropped``, ``ring_rows``, ``method_note``).
 
     The assembler refuses a stencil index outside the DOFs, an F or J of the
     wrong shape, a wrong number of blocks (:class:`gossamer.PluginError`)

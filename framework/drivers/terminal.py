@@ -314,7 +314,8 @@ class TerminalSolver:
         K = -dF/dq and C = -dF/dv (positions only, scaled rows) come from the assembled
         backward-Euler Jacobian J(dt) = M/dt^2 + C/dt + K at dt = 1 and 1/2 s with v = V,
         plus, where a term applies part of its Jacobian matrix-free (Coulomb's far pairs), that
-        action, which belongs to K. Shift-invert: (K + sigma C)^-1 C x = x / (sigma - lambda),
+        action, which belongs to K, or, for a term whose action depends on dt (``action_damps``: the
+        slender-body drag), its parts in C and K from the actions at the same two dt. Shift-invert: (K + sigma C)^-1 C x = x / (sigma - lambda),
         the inverse by LU of the assembled part, or GMRES preconditioned by it (to 1e-8) when
         there is an action; unstable modes slower than about 2 sigma come first.
         Returns (lambda, eigenvectors, position rows, sigma).
@@ -342,11 +343,23 @@ class TerminalSolver:
         C, K = (A2 - A1).tocsc(), (2.0 * A1 - A2).tocsc()
         shifted = (K + sigma * C).tocsc()
         lu = splu(shifted)
+        damping = C
         if asm.matrix_free:
-            def shifted_times(x):
+            def action(x, dt):
                 du = np.zeros(asm.n_free)
                 du[pos] = x
-                return shifted @ x + asm.jacobian_action(q, context(1.0), du)[pos]
+                return asm.jacobian_action(q, context(dt), du)[pos]
+
+            if asm.action_damps:
+                # The action A(dt) = C_a/dt + K_a (a drag's): K_a + sigma C_a = (2 - sigma) A(1) + (sigma - 1) A(1/2).
+                def shifted_times(x):
+                    return shifted @ x + (2.0 - sigma) * action(x, 1.0) + (sigma - 1.0) * action(x, 0.5)
+
+                damping = LinearOperator((n, n), matvec=lambda x: C @ x + action(x, 0.5) - action(x, 1.0),
+                                         dtype=float)
+            else:
+                def shifted_times(x):
+                    return shifted @ x + action(x, 1.0)
 
             full = LinearOperator((n, n), matvec=shifted_times, dtype=float)
             preconditioner = LinearOperator((n, n), matvec=lu.solve, dtype=float)
@@ -362,7 +375,7 @@ class TerminalSolver:
                 return y
         else:
             inverse = lu.solve
-        op = LinearOperator((n, n), matvec=lambda x: inverse(C @ x), dtype=float)
+        op = LinearOperator((n, n), matvec=lambda x: inverse(damping @ x), dtype=float)
         theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-8 if asm.matrix_free else 1e-10, maxiter=20 * n)
         return sigma - 1.0 / theta, X, pos, sigma
 

@@ -205,6 +205,11 @@ class Assembler:
         return -total[self.free] / self.row_scale[self.free]
 
     @property
+    def action_damps(self) -> bool:
+        """Whether a matrix-free part depends on dt (``MatrixFreeTerm.action_damps``)."""
+        return any(t.action_damps for t in self.action_terms)
+
+    @property
     def action_symmetric(self) -> bool:
         """Whether every matrix-free part is symmetric in the unscaled DOFs (``MatrixFreeTerm.action_symmetric``)."""
         return all(t.action_symmetric for t in self.action_terms)

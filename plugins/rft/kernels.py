@@ -27,7 +27,8 @@ def rft_forces(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air, eta_p
     nodes: (n, m) node table of the block, slot c the loaded node; the node
     tangent t = s/|s|, s = sum over the block's edges (heads[j], tails[j]
     slots) of their unit tangents, from positions ``x_tangent`` (x, or x_old
-    when lagged); v = (x_c - x_old_c)/dt - u_air (m/s); dl: (n,) m; eta_perp,
+    when lagged); v = (x_c - x_old_c)/dt - u_air_k (m/s), u_air (1, 3) for
+    all stencils or (n, 3), one air velocity per stencil; dl: (n,) m; eta_perp,
     d_eta = eta_par - eta_perp: Pa s. With ``tangent_jacobian`` the Jacobian
     includes dF/dt dt/dX of all block nodes. Returns F (n, 3m) in N and
     J (n, 3m, 3m) in N/m (empty (0, 3m, 3m) without ``jacobian``).
@@ -52,9 +53,10 @@ def _rft_forces_range(x, x_old, x_tangent, nodes, c, heads, tails, dl, dt, u_air
     n_e = heads.shape[0]
     te = np.empty((n_e, 3))
     le = np.empty(n_e)
-    u = (u_air[0], u_air[1], u_air[2])
+    per_stencil = u_air.shape[0] > 1
     r0 = 3 * c
     for k in range(start, stop):
+        u = row(u_air, k if per_stencil else 0)
         s = (0.0, 0.0, 0.0)
         for q in range(n_e):
             ev = sub(row(x_tangent, nodes[k, heads[q]]), row(x_tangent, nodes[k, tails[q]]))

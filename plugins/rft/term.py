@@ -25,6 +25,46 @@ from gossamer import ForceTerm, Key, hookimpl
 # so the vector width can still follow the case (gossamer.core.vector_width).
 
 
+def drag_left_out(scene) -> str | None:
+    """Why the local drag terms (RFT, Stokes) sit out: no [air], or the slender-body term takes their place."""
+    if not scene.case.has("air"):
+        return "no [air] section"
+    if scene.case["air"]["hydrodynamics"] == "slender_body":
+        return "[air] hydrodynamics = \"slender_body\" (the slender_body term includes it)"
+    return None
+
+
+def drag_blocks(scene, include_spider: bool):
+    """The stencil blocks of the node drag: internal nodes [x_prev, x_k, x_next], tips [x_prev, x_k], spider.
+
+    Returns (blocks, dl, compiled): each block as (node table (n, m), slot of the loaded node, edges as
+    (head slot, tail slot)); its nodes' Voronoi lengths (m); and per block the kernel's arguments (contiguous
+    node table, slot, head and tail slots of the edges, dl).
+    """
+    tail, head = scene.edge_nodes[:, 0], scene.edge_nodes[:, 1]
+    edge_in = np.full(scene.n_nodes, -1)
+    edge_in[head] = np.arange(scene.n_edges)
+    edge_out = np.full(scene.n_nodes, -1)
+    edge_out[tail[tail != 0]] = np.flatnonzero(tail != 0)
+    is_tip = np.zeros(scene.n_nodes, dtype=bool)
+    is_tip[scene.tip_nodes] = True
+    inner = np.flatnonzero(~is_tip & (np.arange(scene.n_nodes) > 0))
+    tips = scene.tip_nodes
+    blocks = [
+        (np.stack([tail[edge_in[inner]], inner, head[edge_out[inner]]], axis=1), 1, [(1, 0), (2, 1)]),
+        (np.stack([tail[edge_in[tips]], tips], axis=1), 1, [(1, 0)]),
+    ]
+    if include_spider:
+        first = head[tail == 0]
+        blocks.append((np.concatenate(([0], first))[None, :], 0, [(j + 1, 0) for j in range(first.size)]))
+    dl = [scene.voronoi_length[nodes[:, slot]] for nodes, slot, _ in blocks]
+    compiled = [(np.ascontiguousarray(nodes, dtype=np.int64), slot,
+                 np.array([h for h, _ in edges], dtype=np.int64),
+                 np.array([t for _, t in edges], dtype=np.int64), np.ascontiguousarray(d, dtype=float))
+                for (nodes, slot, edges), d in zip(blocks, dl)]
+    return blocks, dl, compiled
+
+
 class RFTDrag(ForceTerm):
     """Anisotropic drag; blocks: internal nodes [x_prev, x_k, x_next], tips [x_prev, x_k], spider."""
 
@@ -39,7 +79,7 @@ class RFTDrag(ForceTerm):
 
     @classmethod
     def left_out(cls, scene):
-        return "no [air] section" if not scene.case.has("air") else None
+        return drag_left_out(scene)
 
     def __init__(self, scene, config=None):
         super().__init__(scene, config)
@@ -48,30 +88,8 @@ class RFTDrag(ForceTerm):
         self.eta_par = 2.0 * np.pi * air["viscosity"] / (log - 0.5)
         self.eta_perp = 4.0 * np.pi * air["viscosity"] / (log + 0.5)
         self.u_air = np.asarray(air["velocity"], dtype=float)
-        tail, head = scene.edge_nodes[:, 0], scene.edge_nodes[:, 1]
-        edge_in = np.full(scene.n_nodes, -1)
-        edge_in[head] = np.arange(scene.n_edges)
-        edge_out = np.full(scene.n_nodes, -1)
-        edge_out[tail[tail != 0]] = np.flatnonzero(tail != 0)
-        is_tip = np.zeros(scene.n_nodes, dtype=bool)
-        is_tip[scene.tip_nodes] = True
-        inner = np.flatnonzero(~is_tip & (np.arange(scene.n_nodes) > 0))
-        tips = scene.tip_nodes
-        # Each block: node table (n, m), slot of the loaded node, edges as (head slot, tail slot).
-        self.blocks = [
-            (np.stack([tail[edge_in[inner]], inner, head[edge_out[inner]]], axis=1), 1, [(1, 0), (2, 1)]),
-            (np.stack([tail[edge_in[tips]], tips], axis=1), 1, [(1, 0)]),
-        ]
-        if self.config["include_spider"]:
-            first = head[tail == 0]
-            self.blocks.append((np.concatenate(([0], first))[None, :], 0,
-                                [(j + 1, 0) for j in range(first.size)]))
-        self.dl = [scene.voronoi_length[nodes[:, slot]] for nodes, slot, _ in self.blocks]
-        # Per block for the compiled kernel: contiguous node table, head and tail slots of its edges.
-        self._compiled = [(np.ascontiguousarray(nodes, dtype=np.int64), slot,
-                           np.array([h for h, _ in edges], dtype=np.int64),
-                           np.array([t for _, t in edges], dtype=np.int64), np.ascontiguousarray(dl, dtype=float))
-                          for (nodes, slot, edges), dl in zip(self.blocks, self.dl)]
+        self._u_air = self.u_air.reshape(1, 3)
+        self.blocks, self.dl, self._compiled = drag_blocks(scene, self.config["include_spider"])
 
     def stencils(self):
         return [self.scene.node_dofs(nodes).reshape(len(nodes), -1) for nodes, _, _ in self.blocks]
@@ -109,7 +127,7 @@ class RFTDrag(ForceTerm):
         out = []
         for nodes, c, heads, tails, dl in self._compiled:
             F, J = rk.rft_forces(x, x_old, x_old if lagged else x, nodes, c, heads, tails, dl, float(step.dt),
-                                 self.u_air, self.eta_perp, d_eta, not lagged, jacobian)
+                                 self._u_air, self.eta_perp, d_eta, not lagged, jacobian)
             out.append((F, J if jacobian else None))
         return out
 

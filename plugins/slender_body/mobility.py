@@ -1,0 +1,334 @@
+"""Lighthill's slender-body mobility of threads and a body, discretised on the nodes (docs/hydrodynamics.md).
+
+Lighthill (1976), for force per length f(s) that a thread of radius a exerts on the air:
+
+    w(s) = f_perp(s)/(4 pi mu) + 1/(8 pi mu) int_{|s' - s| > delta} S(x(s) - x(s')) f(s') ds',
+    delta = a sqrt(e)/2,
+
+w the thread's velocity relative to the background air and S the Stokeslet
+(Oseen tensor). On the nodes, each node k carries the drag F_k (N, the
+air's force on its cell of length dl_k) and
+
+    w_k = -(R_k^-1 + D_kk) F_k - sum_{j != k} G_kj F_j / (8 pi mu),
+
+R_k the node's RFT resistance (the drag term's dl_k [eta_perp I + (eta_par -
+eta_perp) t t^T]), D_kk = M_kk - R_k^-1 the difference between Lighthill's
+local mobility of the cell, M_kk = [2 (I - t t^T) + L_k (I + t t^T)]/(8 pi mu dl_k),
+and RFT's; G_kj the Stokeslet of node j's cell (kernels.induced_velocity).
+L_k = Lambda_k + c_k: Lambda_k = sum over the cell's sides of ln(side/delta),
+the integral over the cell outside |s' - s| < delta, and c_k the difference
+between the exact integral of 1/|s - s'| over the rest of a straight thread
+and what the discrete sum gives there (small: the sum integrates the
+neighbouring cells exactly). So a straight thread of uniform density gets
+Lighthill's velocity at every node to round-off. The spider node keeps RFT's
+resistance of its half edges plus its body's Stokes drag as its local part
+(D_00 = 0) and acts on the threads as a point Stokeslet of its whole drag.
+
+With D the whole nonlocal part (D_kk and the G_kj), the drag is
+F = -R (w + D F): RFT at the velocity relative to the air that all drags
+induce. ``nonlocal = False`` sets D = 0, which is RFT exactly. Units: SI.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.sparse.linalg import LinearOperator, gmres
+
+EULER_GAMMA = 0.5772156649015329
+# Complex step of the Jacobian action: the largest displacement times it, in m (no subtraction, so no
+# cancellation: any value far below the round-off of positions serves).
+COMPLEX_STEP = 1e-30
+INNER_RESTART = 60
+INNER_RESTARTS = 3   # GMRES cycles of INNER_RESTART iterations at most (past them it stagnates at round-off)
+
+
+def resistance_coefficients(viscosity: float, length: float, radius: float) -> tuple[float, float]:
+    """RFT's eta_par = 2 pi mu/(ln(l/a) - 1/2) and eta_perp = 4 pi mu/(ln(l/a) + 1/2) (Pa s), paper Eq. RFT."""
+    log = math.log(length / radius)
+    return 2.0 * math.pi * viscosity / (log - 0.5), 4.0 * math.pi * viscosity / (log + 0.5)
+
+
+class NearPairs:
+    """The near pairs of a state (target k, source j with a cell, |x_k - x_j| < outer) and their matrices.
+
+    target is sorted, with ``start`` its CSR offsets; W (n_pairs, 3, 3) of
+    the positions' type (kernels.pair_matrices); closest, closest_node (n,):
+    each node's distance to the nearest cell of another node within outer
+    (inf, -1: none) and that node.
+    """
+
+    def __init__(self, x, neighbours, share, inner, outer):
+        from scipy.spatial import cKDTree
+
+        from gossamer_plugins.slender_body.kernels import pair_matrices
+
+        n = x.shape[0]
+        pairs = cKDTree(x).query_pairs(outer, output_type="ndarray")
+        target = np.concatenate([pairs[:, 0], pairs[:, 1]])
+        source = np.concatenate([pairs[:, 1], pairs[:, 0]])
+        has_cell = (neighbours >= 0).any(axis=1)
+        keep = has_cell[source]
+        order = np.lexsort((source[keep], target[keep]))
+        self.target = np.ascontiguousarray(target[keep][order], dtype=np.int64)
+        self.source = np.ascontiguousarray(source[keep][order], dtype=np.int64)
+        self.start = np.searchsorted(self.target, np.arange(n + 1)).astype(np.int64)
+        self.W = np.empty((self.target.size, 3, 3))
+        distance = np.empty(self.target.size)
+        pair_matrices(np.ascontiguousarray(x), self.target, self.source, neighbours, share, inner, outer, self.W,
+                      distance)
+        self.P = self.lu = None   # Mobility.near_operator's matrix and its factors, built when first needed
+        self.closest = np.full(n, np.inf)
+        self.closest_node = np.full(n, -1, dtype=np.int64)
+        if self.target.size:
+            best = np.minimum.reduceat(distance, self.start[:-1].clip(max=self.target.size - 1))
+            has = np.diff(self.start) > 0
+            self.closest[has] = best[has]
+            # The node of each target's closest pair: the first pair reaching the minimum.
+            hit = distance == np.repeat(self.closest, np.diff(self.start))
+            index = np.flatnonzero(hit)
+            owner = self.target[index]
+            _, at = np.unique(owner, return_index=True)
+            self.closest_node[owner[at]] = self.source[index[at]]
+
+    def induced_derivative(self, x, F, dx, neighbours, share, inner, outer):
+        """8 pi mu times d(induced velocity)/dx dx at fixed F: the point sum analytically, the near pairs
+        by a complex step of their kernel."""
+        from gossamer_plugins.slender_body.kernels import pair_velocities, stokeslet_gradient_sum
+
+        F = np.ascontiguousarray(F, dtype=float)
+        out = np.empty((3, x.shape[0]))
+        stokeslet_gradient_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(F.T), *np.ascontiguousarray(dx.T),
+                               out)
+        out = out.T
+        scale = float(np.abs(dx).max())
+        if scale > 0.0 and self.target.size:
+            h = COMPLEX_STEP / scale
+            near = np.zeros(x.shape, dtype=complex)
+            pair_velocities(np.ascontiguousarray(x + 1j * h * dx), self.start, self.source, neighbours, share,
+                            inner, outer, F, near)
+            out = out + near.imag / h
+        return out
+
+    def induced(self, x, F):
+        """8 pi mu times the velocity all drags F induce at each node (n, 3), of x's type (kernels)."""
+        from gossamer_plugins.slender_body.kernels import apply_pairs, stokeslet_sum
+
+        F = np.ascontiguousarray(F, dtype=float)
+        out = np.empty((3, x.shape[0]), dtype=x.dtype)
+        stokeslet_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(F.T), out)
+        out = np.ascontiguousarray(out.T)
+        apply_pairs(self.start, self.source, self.W, F, out)
+        return out
+
+
+def unit(v):
+    """v/|v| row by row, analytic in complex v (no modulus)."""
+    return v / np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
+
+
+class Mobility:
+    """The slender-body mobility of nodes on threads (chains), optionally joined at a hub with a body.
+
+    prev, next: (n,) each node's neighbour along its thread towards the
+    thread's start and end (-1: none; the hub has none); s, lo, hi: (n,)
+    its arc position and cell bounds along its thread (m, reference
+    state); thread_lo, thread_hi: (n,) the ends of its thread's part that
+    its nodes carry (the hub carries the half edges before thread_lo);
+    hub: the hub node (-1: none), with hub_first its threads' first nodes,
+    hub_length the cells' length at the hub (m) and body_drag the body's
+    Stokes coefficient 6 pi mu r_s (N s/m). edge: the reference edge length
+    that scales the blend distances inner and outer (in edges).
+    """
+
+    def __init__(self, prev, next_, s, lo, hi, thread_lo, thread_hi, viscosity, radius, length,
+                 edge, inner=2.0, outer=3.0, hub=-1, hub_first=(), hub_length=0.0, body_drag=0.0,
+                 nonlocal_=True):
+        self.prev, self.next = np.asarray(prev, dtype=np.int64), np.asarray(next_, dtype=np.int64)
+        self.n = self.prev.size
+        self.mu, self.radius = viscosity, radius
+        self.eta_par, self.eta_perp = resistance_coefficients(viscosity, length, radius)
+        self.hub, self.hub_first = hub, np.asarray(hub_first, dtype=np.int64)
+        self.body_drag = body_drag
+        self.nonlocal_ = nonlocal_
+        self.inner, self.outer = inner * edge, outer * edge
+        s, lo, hi = (np.asarray(a, dtype=float) for a in (s, lo, hi))
+        self.dl = hi - lo
+        if hub >= 0:
+            self.dl[hub] = hub_length
+        self.neighbours = np.ascontiguousarray(np.stack([self.prev, self.next], axis=1))
+        on_thread = np.ones(self.n, dtype=bool)
+        if hub >= 0:
+            on_thread[hub] = False
+            self.neighbours[hub] = -1
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share = np.stack([(s - lo) / self.dl, (hi - s) / self.dl], axis=1)
+        self.share = np.ascontiguousarray(np.where(self.neighbours >= 0, share, 0.0))
+        self.on_thread = on_thread
+        self.delta = radius * math.sqrt(math.e) / 2.0
+        self._near = None
+        self.local_log = self.cell_logs(s, lo, hi, np.asarray(thread_lo, float), np.asarray(thread_hi, float))
+        eight = 8.0 * math.pi * viscosity
+        L = self.local_log
+        self.alpha_perp = np.where(on_thread, (2.0 + L) / eight - 1.0 / self.eta_perp, 0.0) / self.dl
+        self.alpha_par = np.where(on_thread, 2.0 * L / eight - 1.0 / self.eta_par, 0.0) / self.dl
+        self.last_inner_iterations = 0
+
+    def cell_logs(self, s, lo, hi, thread_lo, thread_hi):
+        """L_k = Lambda_k + c_k of each thread node (module docstring); 0 at the hub."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            left, right = s - lo, hi - s
+            lam = (np.where(left > 0, np.log(left / self.delta), 0.0)
+                   + np.where(right > 0, np.log(right / self.delta), 0.0))
+            exact = (np.where(lo > thread_lo, np.log((s - thread_lo) / left), 0.0)
+                     + np.where(hi < thread_hi, np.log((thread_hi - s) / right), 0.0))
+        # The discrete sum on each straight reference thread alone: nodes at s along e_z, unit line density.
+        discrete = np.zeros(self.n)
+        for first in np.flatnonzero(self.on_thread & ((self.prev < 0) | (self.prev == self.hub))):
+            chain = [first]
+            while self.next[chain[-1]] >= 0:
+                chain.append(self.next[chain[-1]])
+            nodes = np.array(([self.hub] if self.hub >= 0 and self.prev[first] == self.hub else []) + chain)
+            local = np.full(self.n, -1)
+            local[nodes] = np.arange(nodes.size)
+            x = np.zeros((nodes.size, 3))
+            x[:, 2] = np.where(nodes == self.hub, 0.0, s[nodes])
+            F = np.zeros((nodes.size, 3))
+            F[:, 2] = np.where(nodes == self.hub, 0.0, self.dl[nodes])
+            neighbours = np.where(self.neighbours[nodes] >= 0, local[np.maximum(self.neighbours[nodes], 0)], -1)
+            near = NearPairs(x, np.ascontiguousarray(neighbours), np.ascontiguousarray(self.share[nodes]),
+                             self.inner, self.outer)
+            discrete[chain] = near.induced(x, F)[nodes != self.hub, 2] / 2.0
+        return np.where(self.on_thread, lam + exact - discrete, 0.0)
+
+    def near_pairs(self, x):
+        """The NearPairs of x: kept for the last real state (the inner GMRES applies D at one state many times)."""
+        cached = self._near
+        if cached is None or not np.array_equal(cached[0], x):
+            self._near = cached = (x.copy(), NearPairs(x, self.neighbours, self.share, self.inner, self.outer))
+        return cached[1]
+
+    def tangents(self, x):
+        """Node tangents (n, 3): the normalised sum of the unit tangents of the edges at each node."""
+        s = np.zeros(x.shape, dtype=x.dtype)
+        has_prev, has_next = self.prev >= 0, self.next >= 0
+        s[has_prev] += unit(x[has_prev] - x[self.prev[has_prev]])
+        s[has_next] += unit(x[self.next[has_next]] - x[has_next])
+        if self.hub >= 0 and self.hub_first.size:
+            s[self.hub] = unit(x[self.hub_first] - x[self.hub]).sum(axis=0)
+        return unit(s)
+
+    def resistance(self, t):
+        """R_k = dl_k (eta_perp I + (eta_par - eta_perp) t t^T), plus the body's drag at the hub (N s/m)."""
+        R = (self.dl * (self.eta_par - self.eta_perp))[:, None, None] * t[:, :, None] * t[:, None, :]
+        R += (self.dl * self.eta_perp)[:, None, None] * np.eye(3)
+        if self.hub >= 0:
+            R[self.hub] += self.body_drag * np.eye(3)
+        return R
+
+    def nonlocal_velocity(self, x, t, F):
+        """D F (m/s): the nodes' velocities relative to the air that RFT leaves out, per unit of -drag."""
+        if not self.nonlocal_:
+            return np.zeros(x.shape, dtype=x.dtype)
+        tF = np.sum(t * F, axis=1)
+        local = self.alpha_perp[:, None] * F + ((self.alpha_par - self.alpha_perp) * tF)[:, None] * t
+        return local + self.near_pairs(x).induced(x, F) / (8.0 * math.pi * self.mu)
+
+    def nonlocal_derivative(self, x, t, F, dx):
+        """(dD/dx dx) F (m/s): the self part's through the tangents by a complex step, the pairs' (induced)."""
+        scale = float(np.abs(dx).max())
+        if scale == 0.0:
+            return np.zeros_like(F)
+        h = COMPLEX_STEP / scale
+        tc = self.tangents(x + 1j * h * dx)
+        tF = np.sum(tc * F, axis=1)
+        local = (((self.alpha_par - self.alpha_perp) * tF)[:, None] * tc).imag / h
+        induced = self.near_pairs(x).induced_derivative(x, F, dx, self.neighbours, self.share, self.inner,
+                                                        self.outer)
+        return local + induced / (8.0 * math.pi * self.mu)
+
+    def near_operator(self, x, t, R):
+        """The sparse LU of I + R D_near, D_near = D on the cells and the near pairs only (kept per state).
+
+        The near pairs are what makes I + R D hard for GMRES (the threads of a bundle move as one); the far
+        pairs left are smooth, so GMRES preconditioned by it needs a few iterations.
+        """
+        near = self.near_pairs(x)
+        if near.lu is None:
+            import scipy.sparse as sp
+            from scipy.sparse.linalg import splu
+
+            n, k, j = self.n, near.target, near.source
+            r = x[k] - x[j]
+            dist = np.sqrt(np.sum(r * r, axis=1))
+            point = (np.eye(3) / dist[:, None, None] + r[:, :, None] * r[:, None, :] / dist[:, None, None] ** 3)
+            pair = np.einsum("pab,pbc->pac", R[k], (point + near.W) / (8.0 * math.pi * self.mu))
+            diag = (self.alpha_perp[:, None, None] * np.eye(3)
+                    + (self.alpha_par - self.alpha_perp)[:, None, None] * t[:, :, None] * t[:, None, :])
+            diag = np.eye(3) + np.einsum("kab,kbc->kac", R, diag)
+            rows = np.concatenate([np.repeat(np.arange(n), 9), np.repeat(k, 9)]) * 3 + \
+                np.tile(np.repeat(np.arange(3), 3), n + k.size)
+            cols = np.concatenate([np.repeat(np.arange(n), 9), np.repeat(j, 9)]) * 3 + \
+                np.tile(np.tile(np.arange(3), 3), n + k.size)
+            values = np.concatenate([diag.ravel(), pair.ravel()])
+            near.P = sp.csc_matrix((values, (rows, cols)), shape=(3 * n, 3 * n))
+            try:
+                near.lu = splu(near.P)
+            except RuntimeError as error:   # exactly singular: nodes on top of each other's cells
+                raise ArithmeticError(f"the slender-body near field has no LU ({error})") from None
+        return near.lu
+
+    def solve(self, x, t, R, b, start=None, rtol=1e-13):
+        """z with (I + R D) z = b (N), by GMRES from ``start``, right-preconditioned by the near part's LU.
+
+        RFT (D = 0) gives z = b.
+        """
+        if not self.nonlocal_:
+            return b.copy()
+        lu = self.near_operator(x, t, R)
+        near = self.near_pairs(x)
+
+        def times(z):
+            z = z.reshape(-1, 3)
+            return (z + np.einsum("kab,kb->ka", R, self.nonlocal_velocity(x, t, z))).ravel()
+
+        def preconditioned(y):
+            return times(lu.solve(y))
+
+        A = LinearOperator((3 * self.n, 3 * self.n), matvec=preconditioned, dtype=float)
+        count = [0]
+        y0 = None if start is None else near.P @ start.ravel()
+        y, info = gmres(A, b.ravel(), x0=y0, rtol=rtol, atol=0.0, restart=INNER_RESTART, maxiter=INNER_RESTARTS,
+                        callback=lambda _: count.__setitem__(0, count[0] + 1), callback_type="pr_norm")
+        z = lu.solve(y)
+        self.last_inner_iterations = count[0]
+        if info != 0:
+            miss = np.linalg.norm(times(z) - b.ravel()) / max(np.linalg.norm(b), np.finfo(float).tiny)
+            if miss > 1e3 * rtol:
+                raise ArithmeticError(f"the slender-body system's GMRES reached only {miss:.2g} (relative) in "
+                                      f"{count[0]} iterations")
+        return z.reshape(-1, 3)
+
+    def drag(self, x, w, start=None, rtol=1e-13):
+        """Drag F (n, 3) in N of nodes at x moving at w relative to the air: F = -R (w + D F).
+
+        Returns (F, D F, tangents, R).
+        """
+        t = self.tangents(x)
+        R = self.resistance(t)
+        F = self.solve(x, t, R, -np.einsum("kab,kb->ka", R, w), start, rtol)
+        return F, self.nonlocal_velocity(x, t, F), t, R
+
+    def drag_action(self, x, t, R, F, local, dx, rtol=1e-13):
+        """dF - local for a displacement dx (n, 3), given the local part local = J_RFT(w + D F) dx.
+
+        Differentiating F = -R (w + D F) at fixed w + D F in R gives
+        (I + R D) dF = local - R (dD/dx dx) F, so z = dF - local solves
+        (I + R D) z = -R ((dD/dx dx) F + D local).
+        """
+        if not self.nonlocal_:
+            return np.zeros_like(F)
+        dDF = self.nonlocal_derivative(x, t, F, dx)
+        rhs = -np.einsum("kab,kb->ka", R, dDF + self.nonlocal_velocity(x, t, local))
+        return self.solve(x, t, R, rhs, None, rtol)

@@ -1,0 +1,207 @@
+"""Slender-body drag (gossamer_plugins.slender_body; docs/hydrodynamics.md) against an independent model.
+
+The reference is tests/reference/lighthill.py: Lighthill's integral equation for straight parallel threads by
+a panel method on 1,000 equal panels with exact panel integrals, sharing no code with the production kernels.
+Its own error: 1,000 against 2,000 panels move the total drag by 2.6e-5 (axial) and 2.3e-5 (normal), far
+below the node model's.
+
+Measured (the bounds below are about 1.3 times these):
+- an isolated thread's total drag errs by 1.71 / 0.85 / 0.43 % (axial) and 1.42 / 0.70 / 0.34 % (normal) at
+  N_t = 50 / 100 / 200: first order in 1/N_t (the ratio of successive errors is 2.00-2.03), from the end
+  cells, whose node sits at the cell's end;
+- the panel model lies 0.12 % (axial) and 0.10 % (normal) from the cylinder asymptotics, whose own remainder
+  is O(1/ln(2L/a)^2) = 0.44 %;
+- two parallel threads 5 cm, 1 cm and 1 mm apart along, across and normal to their plane: the drag of a pair
+  over an isolated thread's (the interaction, 0.68-0.89) to 4.4e-4 at N_t = 100 and 2.2e-4 at N_t = 200;
+- the blend distances (inner, outer) = (1, 1.5), (2, 3), (4, 6) edges change the total drag by at most
+  7.7e-4 at N_t = 200 with threads 1 mm apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from gossamer import CaseError, RunFailure, build_scene, case_from_dict
+from gossamer.testing import check_term, step_context
+from gossamer_plugins.slender_body.mobility import Mobility
+from gossamer_plugins.slender_body.term import SlenderBodyDrag
+from reference.lighthill import drag_per_thread
+
+L, A, MU = 0.5, 300e-9, 18.37e-6          # the paper's thread length (m), radius (m) and air viscosity (Pa s)
+PANELS = 1000
+AXES = {"axial": 2, "normal": 0, "binormal": 1}
+
+
+def filaments(nodes: int, separation: float | None = None, inner: float = 2.0, outer: float = 3.0):
+    """Free straight threads of N_t edges along e_z (one, or two side by side along e_x): (mobility, x, n)."""
+    count = 1 if separation is None else 2
+    n = nodes + 1
+    s1 = np.linspace(0.0, L, n)
+    dl = L / nodes
+    s = np.tile(s1, count)
+    local = np.arange(count * n) % n
+    index = np.arange(count * n)
+    prev = np.where(local == 0, -1, index - 1)
+    nxt = np.where(local == n - 1, -1, index + 1)
+    lo, hi = np.maximum(s - dl / 2, 0.0), np.minimum(s + dl / 2, L)
+    mobility = Mobility(prev, nxt, s, lo, hi, np.zeros(count * n), np.full(count * n, L), MU, A, L, dl,
+                        inner, outer)
+    x = np.zeros((count * n, 3))
+    x[:, 2] = s
+    if separation is not None:
+        x[n:, 0] = separation
+    return mobility, x, n
+
+
+def node_drag(direction: str, nodes: int, separation: float | None = None, **blend) -> float:
+    """Total drag (N) on the first thread moving at 1 m/s along ``direction``, by the production model."""
+    mobility, x, n = filaments(nodes, separation, **blend)
+    w = np.zeros_like(x)
+    w[:, AXES[direction]] = 1.0
+    F = mobility.drag(x, w)[0]
+    return float(-F[:n, AXES[direction]].sum())
+
+
+def isolated_errors(direction: str, counts=(50, 100, 200)) -> list[float]:
+    """The isolated thread's relative drag error against the panel model, per N_t."""
+    reference = drag_per_thread(direction, L, A, MU, PANELS)
+    return [node_drag(direction, N) / reference - 1.0 for N in counts]
+
+
+def cylinder_asymptote(direction: str) -> float:
+    """Slender-body asymptotics of a cylinder (Cox 1970; Batchelor 1970), drag (N) at 1 m/s.
+
+    axial 2 pi mu L/(ln(2L/a) - 3/2), normal 4 pi mu L/(ln(2L/a) - 1/2), to relative O(1/ln(2L/a)^2).
+    """
+    log = math.log(2 * L / A)
+    return 2 * math.pi * MU * L / (log - 1.5) if direction == "axial" else 4 * math.pi * MU * L / (log - 0.5)
+
+
+def interaction_errors(direction: str, separation: float, counts=(100, 200)) -> tuple[float, list[float]]:
+    """(the panel model's drag of a pair over an isolated thread's, the node model's error in it per N_t)."""
+    ratio = drag_per_thread(direction, L, A, MU, PANELS, separation) / drag_per_thread(direction, L, A, MU, PANELS)
+    errors = [node_drag(direction, N, separation) / node_drag(direction, N) / ratio - 1.0 for N in counts]
+    return ratio, errors
+
+
+@pytest.mark.parametrize("direction", ["axial", "normal"])
+def test_an_isolated_thread_converges_to_the_integral_equation_at_first_order(direction):
+    errors = isolated_errors(direction)
+    assert all(e > 0 for e in errors)
+    assert errors[0] < 0.022 and errors[1] < 0.011 and errors[2] < 0.0056
+    for coarse, fine in zip(errors, errors[1:]):
+        assert 1.9 < coarse / fine < 2.1                 # first order in 1/N_t
+
+
+@pytest.mark.parametrize("direction", ["axial", "normal"])
+def test_the_integral_equation_matches_the_cylinder_asymptotics(direction):
+    epsilon = 1.0 / math.log(2 * L / A)
+    assert abs(drag_per_thread(direction, L, A, MU, PANELS) / cylinder_asymptote(direction) - 1.0) < epsilon ** 2
+
+
+@pytest.mark.parametrize("separation", [0.05, 0.01, 0.001])
+@pytest.mark.parametrize("direction", ["axial", "normal", "binormal"])
+def test_two_parallel_threads_interact_as_the_integral_equation_says(direction, separation):
+    ratio, errors = interaction_errors(direction, separation)
+    assert ratio < 0.9                                 # each thread shields the other
+    assert abs(errors[0]) < 5e-4 and abs(errors[1]) < 2.6e-4
+
+
+def test_the_blend_distances_change_the_drag_by_little():
+    drags = [node_drag("axial", 200, 0.001, inner=i, outer=o) for i, o in ((1, 1.5), (2, 3), (4, 6))]
+    assert max(drags) / min(drags) - 1.0 < 1e-3
+
+
+def term_case(**air):
+    return {"threads": {"count": 3, "nodes": 12, "length": 0.5, "spacing": 5e-3},
+            "air": {"hydrodynamics": "slender_body", **air}, "charge": {"total": 2.5e-9}}
+
+
+@pytest.mark.parametrize("air", [{}, {"velocity": [0.1, 0.0, 0.3]}])
+def test_the_slender_body_jacobian_is_exact(air):
+    """COO blocks (RFT and Stokes) and the matrix-free nonlocal action against finite differences."""
+    reports = check_term(SlenderBodyDrag, term_case(**air))
+    nonlocal_block = [r for _, r in reports if r.block == 3]
+    assert nonlocal_block and all(r.scale > 0 for r in nonlocal_block)   # the action is not trivially zero
+
+
+def test_without_the_nonlocal_part_it_is_rft_and_stokes_drag():
+    case = term_case(velocity=[0.05, 0.0, 0.2])
+    scene = build_scene(case_from_dict(case))
+    rng = np.random.default_rng(3)
+    q = scene.q0.copy()
+    q[: 3 * scene.n_nodes] += 1e-3 * rng.normal(size=3 * scene.n_nodes)
+    step = step_context(scene, q)
+    from gossamer_plugins.rft.term import RFTDrag
+    from gossamer_plugins.stokes_drag import StokesDrag
+
+    local_case = case_from_dict({**case, "air": {"velocity": [0.05, 0.0, 0.2]}})
+    local_scene = build_scene(local_case)
+    expected = np.zeros(scene.ndof)
+    for term in (RFTDrag(local_scene), StokesDrag(local_scene)):
+        for idx, (F, _) in zip(term.stencils(), term.evaluate(q, step, jacobian=False)):
+            np.add.at(expected, idx, F)
+    term = SlenderBodyDrag(scene, {"nonlocal": False})
+    got = np.zeros(scene.ndof)
+    for idx, (F, _) in zip(term.stencils(), term.evaluate(q, step, jacobian=False)):
+        np.add.at(got, idx, F)
+    assert np.abs(got - expected).max() <= 1e-14 * np.abs(expected).max()
+    assert not term.has_action
+
+
+def test_the_local_terms_sit_out_under_slender_body():
+    from gossamer.drivers.simulation import Simulation
+
+    sim = Simulation(case_from_dict(term_case()), None, echo=False)
+    names = [t.name for t in sim.terms]
+    assert "slender_body" in names and "rft_drag" not in names and "stokes_drag" not in names
+
+
+def test_an_unknown_hydrodynamics_is_refused_naming_the_choices():
+    with pytest.raises(CaseError) as caught:
+        case_from_dict({"air": {"hydrodynamics": "sbt"}})
+    assert "air.hydrodynamics" in str(caught.value) and "slender_body" in str(caught.value)
+
+
+@pytest.mark.parametrize("threads, key", [
+    ({"spacing": 1e-6}, "threads.spacing"),              # 3.3 radii apart at the start
+    ({"radius": 1e-3, "nodes": 100}, "threads.nodes"),    # 5 mm edges on a 1 mm thread: not slender per node
+])
+def test_scenes_it_cannot_represent_are_refused(threads, key):
+    case = term_case()
+    case["threads"].update(threads)
+    with pytest.raises(CaseError) as caught:
+        SlenderBodyDrag(build_scene(case_from_dict(case)))
+    assert key in str(caught.value)
+
+
+def test_a_node_on_another_threads_cell_stops_the_run_naming_the_nodes():
+    scene = build_scene(case_from_dict(term_case()))
+    term = SlenderBodyDrag(scene)
+    q = scene.q0.copy()
+    x = scene.positions(q)
+    x[5] = 0.5 * (x[1 + 12 + 4] + x[1 + 12 + 5])    # thread 0's node 5 onto thread 1's cell
+    with pytest.raises(RunFailure) as caught:
+        term.evaluate(q, step_context(scene, q), jacobian=False)
+    assert "node 5" in str(caught.value) and "t = " in str(caught.value)
+
+
+def test_the_kernels_give_the_same_drag_on_any_number_of_threads():
+    import numba
+
+    mobility, x, n = filaments(100, 0.001)
+    w = np.zeros_like(x)
+    w[:, 2] = 1.0
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = mobility.drag(x, w)[0]
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        mobility._near = None
+        two = mobility.drag(x, w)[0]
+    finally:
+        numba.set_num_threads(before)
+    assert np.array_equal(one, two)
