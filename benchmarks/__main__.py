@@ -3,6 +3,7 @@
     .venv/bin/python -m benchmarks [S1 S8t ...] [--t-end 1.0] [--csv benchmarks/results.csv]
     .venv/bin/python -m benchmarks --scaling [--csv benchmarks/scaling.csv] [--plot docs/images/scaling.png]
     .venv/bin/python -m benchmarks S8t S8u --repeat 5    # the fastest of five runs, and the slowest
+    .venv/bin/python -m benchmarks S8t S8u --set air.hydrodynamics=slender_body --label slender_body
 
 Scenes (l_t = 0.5 m, N_t = 100, Morley field, Q_t = 2.5 nC per thread for the multi-thread ones):
 S1 one thread (the chamber case), S2t/S2u, S8t/S8u two and eight threads with tip / uniform
@@ -257,6 +258,8 @@ def main(argv=None) -> int:
     parser.add_argument("--plot", default=None, help="scaling: write the log-log plot here")
     parser.add_argument("--repeat", type=int, default=1,
                         help="runs per scene; the table keeps the fastest and the slowest wall time")
+    parser.add_argument("--label", default=None,
+                        help="settings that the rows' scene names carry after a comma (e.g. the --set of a model)")
     parser.add_argument("--child", default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
@@ -271,6 +274,8 @@ def main(argv=None) -> int:
     for name in scenes:
         row = fastest_of([run_in_child(name, args.t_end, args.set, args.timeout, args.budget)
                           for _ in range(max(args.repeat, 1))])
+        if args.label:
+            row["scene"] = f"{row['scene']}, {args.label}"
         rows.append(row)
         print(" ".join(f"{str(row.get(c, '')):>12s}" for c in SHOWN), flush=True)
     if args.csv:

@@ -141,6 +141,12 @@ def targets(by_threads: dict[tuple[str, str], dict]) -> list[str]:
         line("S8u <= 0.1 x one numpy all-pairs evaluation x its Newton iterations",
              f"{number(row['wall_s'])} s against 0.1 x {number(row['numpy_ms'])} ms x {count(row['newton_its'])} "
              f"= {number(str(0.1 * yardstick))} s", walls("S8u") <= 0.1 * yardstick)
+    for scene in ("S8t", "S8u"):
+        sbt = rows.get(f"{scene}, slender_body")
+        if sbt is not None and scene in rows:
+            ratio = walls(f"{scene}, slender_body") / walls(scene)
+            line(f"{scene} with slender-body drag <= 3 x with RFT", f"{ratio:.2g} x",
+                 sbt["status"] == "finished" and ratio <= 3)
     for scene in ("S100u", "S100ul"):
         one, two = rows.get(scene), by_threads.get((scene, "2"))
         if one is not None:

@@ -205,3 +205,47 @@ def test_the_kernels_give_the_same_drag_on_any_number_of_threads():
     finally:
         numba.set_num_threads(before)
     assert np.array_equal(one, two)
+
+
+def test_the_stability_check_splits_the_slender_body_action_into_damping_and_stiffness():
+    """The slow modes about a slender-body terminal state against the generalised eigenvalues of the dense
+    C and K built column by column from the assembled Jacobian plus the action at dt = 1 and 1/2 s. Taking
+    the whole action as stiffness (as for Coulomb) moves them, so the comparison can fail."""
+    import scipy.linalg as la
+    from gossamer.drivers.simulation import Simulation
+    from gossamer.drivers.terminal import TerminalSolver
+    from gossamer.core.force_term import StepContext
+
+    raw = {"threads": {"count": 2, "nodes": 8, "length": 0.5}, "charge": {"total": 2.5e-9},
+           "air": {"hydrodynamics": "slender_body"}, "field": {"model": "uniform", "E0": 7.41e3},
+           "time": {"mode": "terminal"}, "output": {"vtk": False, "progress": 0.0}}
+    sim = Simulation(case_from_dict(raw), None, echo=False)
+    solver = TerminalSolver(sim)
+    result = solver.solve()
+    assert result.converged, result.message
+    V = sim.integrator.v[:3].copy()
+    lam, _, pos, sigma = solver.slow_modes(V)
+    asm, q = sim.assembler, sim.integrator.q
+    v = solver.uniform_velocity(V)
+
+    def dense(dt):
+        """(assembled part, action part) of the scaled Jacobian at dt on the position rows and columns."""
+        step = StepContext(sim.integrator.t, dt, q - dt * v, v)
+        _, values = asm.residual_and_jacobian(q, step)
+        J = asm.jacobian_matrix(values).toarray()
+        action = np.stack([asm.jacobian_action(q, step, e) for e in np.eye(asm.n_free)], axis=1)
+        return J[np.ix_(pos, pos)], action[np.ix_(pos, pos)]
+
+    def nearest(C, K):
+        every = la.eigvals(-K, C)
+        every = every[np.isfinite(every)]
+        return np.sort_complex(every[np.argsort(-np.abs(1.0 / (sigma - every)))][:lam.size])
+
+    mass = np.diag((asm.inertia_mass / asm.row_scale[asm.free])[pos])
+    (J1, a1), (J2, a2) = dense(1.0), dense(0.5)
+    C, K = (J2 - 4.0 * mass) - (J1 - mass), 2.0 * (J1 - mass) - (J2 - 4.0 * mass)
+    exact = nearest(C + a2 - a1, K + 2.0 * a1 - a2)
+    scale = np.abs(exact).max()
+    np.testing.assert_allclose(np.sort_complex(lam), exact, rtol=0, atol=1e-6 * scale)
+    stiffness_only = nearest(C, K + a1)
+    assert np.abs(stiffness_only - exact).max() > 1e-3 * scale

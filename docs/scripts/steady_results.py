@@ -197,6 +197,55 @@ def large_spiders() -> str:
     return table(header, out)
 
 
+MODELS = (("rft", "RFT"), ("slender_body", "SBT"))
+
+
+@section
+def hydrodynamics_threads() -> str:
+    """RFT and slender-body drag against n_t at F_l_bar = 2.5: v_bar, tip spread, cone, wall time."""
+    rows = rows_of("hydrodynamics_threads")
+    counts = sorted({r["threads.count"] for r in rows})
+    index = by(rows, "air.hydrodynamics", "charge.distribution", "threads.count")
+    out = []
+    for rule in ("tip", "uniform"):
+        for quantity, label, digits in (("v_bar", "v_bar", 3), ("tip_spread", "tip spread / l_t", 3),
+                                        ("cone_half_angle", "cone half-angle (deg)", 1),
+                                        ("wall_time", "wall s", 1)):
+            for model, name in MODELS:
+                out.append([rule, f"{label}, {name}"] + [cell(index.get((model, rule, n)), quantity, digits)
+                                                         for n in counts])
+        out.append([rule, "v_bar SBT / RFT"] + [ratio(index, rule, n) for n in counts])
+    return table(["charge", "quantity"] + [f"n_t = {n}" for n in counts], out)
+
+
+def ratio(index, rule, n, *extra) -> str:
+    """SBT's v_bar over RFT's for one case, bracketed where either is not an answer."""
+    a, b = index.get(("slender_body", rule, n, *extra)), index.get(("rft", rule, n, *extra))
+    if a is None or b is None or a.get("v_bar") is None or b.get("v_bar") is None:
+        return "-"
+    text = f"{a['v_bar'] / b['v_bar']:.3f}"
+    return text if answered(a) and answered(b) else f"({text})"
+
+
+@section
+def hydrodynamics_lift() -> str:
+    """v_bar against F_l_bar with RFT and slender-body drag, n_t = 1, 2, 4, 8."""
+    rows = rows_of("hydrodynamics_lift")
+    lifts = sorted({key(r["F_l_bar"]) for r in rows})
+    counts = sorted({r["threads.count"] for r in rows})
+    index = by(rows, "air.hydrodynamics", "charge.distribution", "threads.count", "F_l_bar")
+    out = []
+    for rule in ("tip", "uniform"):
+        for n in counts:
+            for model, name in MODELS:
+                members = [index[(model, rule, n, f)] for f in lifts if (model, rule, n, f) in index]
+                out.append([rule, str(n), name] + [cell(index.get((model, rule, n, f))) for f in lifts]
+                           + [f"{slope(members):+.3f}"])
+            out.append([rule, str(n), "SBT / RFT"] + [ratio(index, rule, n, f) for f in lifts] + [""])
+    header = ["charge", "n_t", "drag"] + [f"{f:g}" for f in lifts] + ["slope, F_l_bar >= 1.5"]
+    return table(header, out)
+
+
 @section
 def threads() -> str:
     """v_bar and the tip spread against n_t (docs/scripts/terminal_nt_curve.py's CSV): each rule at the

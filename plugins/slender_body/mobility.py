@@ -123,6 +123,11 @@ class NearPairs:
         return out
 
 
+def apply_blocks(R, v):
+    """R_k v_k for every node: (n, 3, 3) times (n, 3)."""
+    return np.matmul(R, v[:, :, None])[:, :, 0]
+
+
 def unit(v):
     """v/|v| row by row, analytic in complex v (no modulus)."""
     return v / np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
@@ -291,7 +296,7 @@ class Mobility:
 
         def times(z):
             z = z.reshape(-1, 3)
-            return (z + np.einsum("kab,kb->ka", R, self.nonlocal_velocity(x, t, z))).ravel()
+            return (z + apply_blocks(R, self.nonlocal_velocity(x, t, z))).ravel()
 
         def preconditioned(y):
             return times(lu.solve(y))
@@ -317,7 +322,7 @@ class Mobility:
         """
         t = self.tangents(x)
         R = self.resistance(t)
-        F = self.solve(x, t, R, -np.einsum("kab,kb->ka", R, w), start, rtol)
+        F = self.solve(x, t, R, -apply_blocks(R, w), start, rtol)
         return F, self.nonlocal_velocity(x, t, F), t, R
 
     def drag_action(self, x, t, R, F, local, dx, rtol=1e-13):
@@ -330,5 +335,5 @@ class Mobility:
         if not self.nonlocal_:
             return np.zeros_like(F)
         dDF = self.nonlocal_derivative(x, t, F, dx)
-        rhs = -np.einsum("kab,kb->ka", R, dDF + self.nonlocal_velocity(x, t, local))
+        rhs = -apply_blocks(R, dDF + self.nonlocal_velocity(x, t, local))
         return self.solve(x, t, R, rhs, None, rtol)

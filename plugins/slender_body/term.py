@@ -25,6 +25,7 @@ import numpy as np
 from gossamer import CaseError, Key, MatrixFreeTerm, RunFailure, hookimpl
 from gossamer.core.case import at_least, non_negative
 from gossamer_plugins.rft.term import drag_blocks
+from gossamer_plugins.slender_body.mobility import Mobility, apply_blocks
 
 # The cells must be long against the radius for a thread to be slender on the scale of its nodes.
 MIN_CELL_RADII = 20.0
@@ -70,8 +71,6 @@ class SlenderBodyDrag(MatrixFreeTerm):
         return None if choice == "slender_body" else f"[air] hydrodynamics = \"{choice}\""
 
     def __init__(self, scene, config=None):
-        from gossamer_plugins.slender_body.mobility import Mobility
-
         super().__init__(scene, config)
         case, source = scene.case, scene.case_source
         air, th = case["air"], case["threads"]
@@ -122,8 +121,9 @@ class SlenderBodyDrag(MatrixFreeTerm):
     def method_note(self):
         if not self.has_action:
             return "slender body: nonlocal = false, RFT and Stokes drag"
-        return (f"slender body: drags by GMRES on (I + R D) (last solve: {self.mobility.last_inner_iterations} "
-                f"iterations), the nonlocal Jacobian matrix-free")
+        return (f"slender body: drags by GMRES on (I + R D) preconditioned by the near field's LU (cells exact "
+                f"within {self.config['inner']:g}-{self.config['outer']:g} edges), the nonlocal Jacobian "
+                f"matrix-free")
 
     def velocities(self, q, step):
         x = np.ascontiguousarray(self.scene.positions(q))
@@ -180,7 +180,7 @@ class SlenderBodyDrag(MatrixFreeTerm):
             self.cache = self.cache[-1:] + [{"q": q.copy(), "q_old": step.q_old.copy(), "dt": step.dt, "x": x,
                                              "t": t, "R": R, "F": F, "DF": DF, "blocks": out,
                                              "induced_blocks": None}]
-        out.append((F + np.einsum("kab,kb->ka", R, w), None))    # F - (-R w): the drag beyond RFT's
+        out.append((F + apply_blocks(R, w), None))    # F - (-R w): the drag beyond RFT's
         return out
 
     def jacobian_action(self, q, step, dq, rtol=0.0):
