@@ -41,6 +41,8 @@ EULER_GAMMA = 0.5772156649015329
 # cancellation: any value far below the round-off of positions serves).
 COMPLEX_STEP = 1e-30
 INNER_RESTART = 60
+# A solve that needs more GMRES iterations than this on a reused near-field LU factors a fresh one.
+LU_FRESH_ITERATIONS = 12
 INNER_RESTARTS = 3   # GMRES cycles of INNER_RESTART iterations at most (past them it stagnates at round-off)
 
 
@@ -78,7 +80,6 @@ class NearPairs:
         distance = np.empty(self.target.size)
         pair_matrices(np.ascontiguousarray(x), self.target, self.source, neighbours, share, inner, outer, self.W,
                       distance)
-        self.P = self.lu = None   # Mobility.near_operator's matrix and its factors, built when first needed
         self.closest = np.full(n, np.inf)
         self.closest_node = np.full(n, -1, dtype=np.int64)
         if self.target.size:
@@ -179,6 +180,7 @@ class Mobility:
         self.alpha_perp = np.where(on_thread, (2.0 + L) / eight - 1.0 / self.eta_perp, 0.0) / self.dl
         self.alpha_par = np.where(on_thread, 2.0 * L / eight - 1.0 / self.eta_par, 0.0) / self.dl
         self.last_inner_iterations = 0
+        self.preconditioner = None   # (P, LU) of near_operator at some earlier state
 
     def cell_logs(self, s, lo, hi, thread_lo, thread_hi):
         """L_k = Lambda_k + c_k of each thread node (module docstring); 0 at the hub."""
@@ -254,66 +256,75 @@ class Mobility:
         return local + induced / (8.0 * math.pi * self.mu)
 
     def near_operator(self, x, t, R):
-        """The sparse LU of I + R D_near, D_near = D on the cells and the near pairs only (kept per state).
+        """(P, its sparse LU): P = I + R D_near, D_near = D on the cells and the near pairs only.
 
         The near pairs are what makes I + R D hard for GMRES (the threads of a bundle move as one); the far
-        pairs left are smooth, so GMRES preconditioned by it needs a few iterations.
+        pairs left are smooth, so GMRES preconditioned by it needs a few iterations. P is a preconditioner
+        only: it is kept from state to state while GMRES converges fast on it (``solve``).
         """
-        near = self.near_pairs(x)
-        if near.lu is None:
-            import scipy.sparse as sp
-            from scipy.sparse.linalg import splu
+        import scipy.sparse as sp
+        from scipy.sparse.linalg import splu
 
-            n, k, j = self.n, near.target, near.source
-            r = x[k] - x[j]
-            dist = np.sqrt(np.sum(r * r, axis=1))
-            point = (np.eye(3) / dist[:, None, None] + r[:, :, None] * r[:, None, :] / dist[:, None, None] ** 3)
-            pair = np.einsum("pab,pbc->pac", R[k], (point + near.W) / (8.0 * math.pi * self.mu))
-            diag = (self.alpha_perp[:, None, None] * np.eye(3)
-                    + (self.alpha_par - self.alpha_perp)[:, None, None] * t[:, :, None] * t[:, None, :])
-            diag = np.eye(3) + np.einsum("kab,kbc->kac", R, diag)
-            rows = np.concatenate([np.repeat(np.arange(n), 9), np.repeat(k, 9)]) * 3 + \
-                np.tile(np.repeat(np.arange(3), 3), n + k.size)
-            cols = np.concatenate([np.repeat(np.arange(n), 9), np.repeat(j, 9)]) * 3 + \
-                np.tile(np.tile(np.arange(3), 3), n + k.size)
-            values = np.concatenate([diag.ravel(), pair.ravel()])
-            near.P = sp.csc_matrix((values, (rows, cols)), shape=(3 * n, 3 * n))
-            try:
-                near.lu = splu(near.P)
-            except RuntimeError as error:   # exactly singular: nodes on top of each other's cells
-                raise ArithmeticError(f"the slender-body near field has no LU ({error})") from None
-        return near.lu
+        near = self.near_pairs(x)
+        n, k, j = self.n, near.target, near.source
+        r = x[k] - x[j]
+        dist = np.sqrt(np.sum(r * r, axis=1))
+        point = (np.eye(3) / dist[:, None, None] + r[:, :, None] * r[:, None, :] / dist[:, None, None] ** 3)
+        pair = np.matmul(R[k], (point + near.W) / (8.0 * math.pi * self.mu))
+        diag = (self.alpha_perp[:, None, None] * np.eye(3)
+                + (self.alpha_par - self.alpha_perp)[:, None, None] * t[:, :, None] * t[:, None, :])
+        diag = np.eye(3) + np.matmul(R, diag)
+        rows = np.concatenate([np.repeat(np.arange(n), 9), np.repeat(k, 9)]) * 3 + \
+            np.tile(np.repeat(np.arange(3), 3), n + k.size)
+        cols = np.concatenate([np.repeat(np.arange(n), 9), np.repeat(j, 9)]) * 3 + \
+            np.tile(np.tile(np.arange(3), 3), n + k.size)
+        P = sp.csc_matrix((np.concatenate([diag.ravel(), pair.ravel()]), (rows, cols)), shape=(3 * n, 3 * n))
+        try:
+            return P, splu(P)
+        except RuntimeError as error:   # exactly singular: nodes on top of each other's cells
+            raise ArithmeticError(f"the slender-body near field has no LU ({error})") from None
 
     def solve(self, x, t, R, b, start=None, rtol=1e-13):
         """z with (I + R D) z = b (N), by GMRES from ``start``, right-preconditioned by the near part's LU.
 
-        RFT (D = 0) gives z = b.
+        The LU of an earlier state is reused until a solve needs more than LU_FRESH_ITERATIONS
+        iterations, or fails on it (then once more on a fresh one). RFT (D = 0) gives z = b.
         """
         if not self.nonlocal_:
             return b.copy()
-        lu = self.near_operator(x, t, R)
-        near = self.near_pairs(x)
 
         def times(z):
             z = z.reshape(-1, 3)
             return (z + apply_blocks(R, self.nonlocal_velocity(x, t, z))).ravel()
 
-        def preconditioned(y):
-            return times(lu.solve(y))
-
-        A = LinearOperator((3 * self.n, 3 * self.n), matvec=preconditioned, dtype=float)
-        count = [0]
-        y0 = None if start is None else near.P @ start.ravel()
-        y, info = gmres(A, b.ravel(), x0=y0, rtol=rtol, atol=0.0, restart=INNER_RESTART, maxiter=INNER_RESTARTS,
-                        callback=lambda _: count.__setitem__(0, count[0] + 1), callback_type="pr_norm")
-        z = lu.solve(y)
-        self.last_inner_iterations = count[0]
-        if info != 0:
-            miss = np.linalg.norm(times(z) - b.ravel()) / max(np.linalg.norm(b), np.finfo(float).tiny)
+        fresh = self.preconditioner is None
+        if fresh:
+            self.preconditioner = self.near_operator(x, t, R)
+        while True:
+            P, lu = self.preconditioner
+            A = LinearOperator((3 * self.n, 3 * self.n), matvec=lambda y: times(lu.solve(y)), dtype=float)
+            count = [0]
+            y0 = None if start is None else P @ start.ravel()
+            y, info = gmres(A, b.ravel(), x0=y0, rtol=rtol, atol=0.0, restart=INNER_RESTART,
+                            maxiter=INNER_RESTARTS, callback=lambda _: count.__setitem__(0, count[0] + 1),
+                            callback_type="pr_norm")
+            z = lu.solve(y)
+            self.last_inner_iterations = count[0]
+            miss = 0.0
+            if info != 0:
+                miss = np.linalg.norm(times(z) - b.ravel()) / max(np.linalg.norm(b), np.finfo(float).tiny)
+            if miss <= 1e3 * rtol and count[0] <= LU_FRESH_ITERATIONS:
+                return z.reshape(-1, 3)
+            if not fresh:        # a stale preconditioner: factor this state's and solve again if need be
+                self.preconditioner = self.near_operator(x, t, R)
+                fresh = True
+                if miss <= 1e3 * rtol:
+                    return z.reshape(-1, 3)
+                continue
             if miss > 1e3 * rtol:
                 raise ArithmeticError(f"the slender-body system's GMRES reached only {miss:.2g} (relative) in "
                                       f"{count[0]} iterations")
-        return z.reshape(-1, 3)
+            return z.reshape(-1, 3)
 
     def drag(self, x, w, start=None, rtol=1e-13):
         """Drag F (n, 3) in N of nodes at x moving at w relative to the air: F = -R (w + D F).
