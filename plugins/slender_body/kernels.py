@@ -13,9 +13,10 @@ distance ``inner``, 0 beyond ``outer`` and a quintic smooth step between, so
 the sum and its derivatives are continuous. A source with no neighbours
 (the spider node) is a point Stokeslet at any distance.
 
-The kernels are generic in the positions' type: with complex positions
-x + i h dx it returns out + i h (d out/dx) dx to round-off (complex-step
-differentiation), the exact Jacobian action of the sum at fixed forces.
+:func:`pair_velocities` is generic in the positions' type: with complex
+positions x + i h dx it returns out + i h (d out/dx) dx to round-off
+(complex-step differentiation), the exact Jacobian action of the near pairs'
+sum at fixed forces; :func:`stokeslet_gradient_sum` is the point sum's.
 Units: positions in m, forces in N, out in N/m.
 """
 

@@ -55,8 +55,8 @@ def resistance_coefficients(viscosity: float, length: float, radius: float) -> t
 class NearPairs:
     """The near pairs of a state (target k, source j with a cell, |x_k - x_j| < outer) and their matrices.
 
-    target is sorted, with ``start`` its CSR offsets; W (n_pairs, 3, 3) of
-    the positions' type (kernels.pair_matrices); closest, closest_node (n,):
+    target is sorted, with ``start`` its CSR offsets; W (n_pairs, 3, 3)
+    (kernels.pair_matrices); closest, closest_node (n,):
     each node's distance to the nearest cell of another node within outer
     (inf, -1: none) and that node.
     """
@@ -179,7 +179,6 @@ class Mobility:
         L = self.local_log
         self.alpha_perp = np.where(on_thread, (2.0 + L) / eight - 1.0 / self.eta_perp, 0.0) / self.dl
         self.alpha_par = np.where(on_thread, 2.0 * L / eight - 1.0 / self.eta_par, 0.0) / self.dl
-        self.last_inner_iterations = 0
         self.preconditioner = None   # (P, LU) of near_operator at some earlier state
 
     def cell_logs(self, s, lo, hi, thread_lo, thread_hi):
@@ -309,7 +308,6 @@ class Mobility:
                             maxiter=INNER_RESTARTS, callback=lambda _: count.__setitem__(0, count[0] + 1),
                             callback_type="pr_norm")
             z = lu.solve(y)
-            self.last_inner_iterations = count[0]
             miss = 0.0
             if info != 0:
                 miss = np.linalg.norm(times(z) - b.ravel()) / max(np.linalg.norm(b), np.finfo(float).tiny)

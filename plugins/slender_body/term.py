@@ -84,7 +84,7 @@ class SlenderBodyDrag(MatrixFreeTerm):
                             f"thread radii, where slender-body theory on the nodes does not hold",
                             f"use at most {int(length / (MIN_CELL_RADII * radius))} nodes per thread")
         self.u_air = np.asarray(air["velocity"], dtype=float)
-        self.blocks, self.dl, self._compiled = drag_blocks(scene, include_spider=True)
+        self.blocks, _, self._compiled = drag_blocks(scene, include_spider=True)
         n = scene.n_nodes
         along = (np.arange(n) - 1) % n_per
         prev = np.where(along == 0, 0, np.arange(n) - 1)
