@@ -10,6 +10,11 @@ import numpy as np
 from gossamer import ForceTerm, hookimpl
 
 
+def stokes_coefficient(case) -> float:
+    """6 pi mu r_s (N s/m): the spider body's Stokes drag per unit of velocity."""
+    return 6.0 * np.pi * case["air"]["viscosity"] * case["spider"]["radius"]
+
+
 class StokesDrag(ForceTerm):
     """Drag of a sphere at node 0; linear in x_0, Jacobian -6 pi mu r_s/dt I."""
 
@@ -27,7 +32,7 @@ class StokesDrag(ForceTerm):
     def __init__(self, scene, config=None):
         super().__init__(scene, config)
         air = scene.case["air"]
-        self.coefficient = 6.0 * np.pi * air["viscosity"] * scene.case["spider"]["radius"]  # N s/m
+        self.coefficient = stokes_coefficient(scene.case)
         self.u_air = np.asarray(air["velocity"], dtype=float)
         self.dofs = scene.node_dofs([0])  # (1, 3)
         self._x0 = slice(int(self.dofs[0, 0]), int(self.dofs[0, 0]) + 3)  # the spider's DOFs are consecutive

@@ -25,6 +25,12 @@ from gossamer import ForceTerm, Key, hookimpl
 # so the vector width can still follow the case (gossamer.core.vector_width).
 
 
+def resistance_coefficients(viscosity: float, length: float, radius: float) -> tuple[float, float]:
+    """eta_par = 2 pi mu/(ln(l/a) - 1/2) and eta_perp = 4 pi mu/(ln(l/a) + 1/2) in Pa s (paper, Eq. RFT)."""
+    log = np.log(length / radius)
+    return float(2.0 * np.pi * viscosity / (log - 0.5)), float(4.0 * np.pi * viscosity / (log + 0.5))
+
+
 def drag_left_out(scene) -> str | None:
     """Why the local drag terms (RFT, Stokes) sit out: no [air], or the slender-body term takes their place."""
     if not scene.case.has("air"):
@@ -84,9 +90,7 @@ class RFTDrag(ForceTerm):
     def __init__(self, scene, config=None):
         super().__init__(scene, config)
         air, th = scene.case["air"], scene.case["threads"]
-        log = np.log(th["length"] / th["radius"])
-        self.eta_par = 2.0 * np.pi * air["viscosity"] / (log - 0.5)
-        self.eta_perp = 4.0 * np.pi * air["viscosity"] / (log + 0.5)
+        self.eta_par, self.eta_perp = resistance_coefficients(air["viscosity"], th["length"], th["radius"])
         self.u_air = np.asarray(air["velocity"], dtype=float)
         self._u_air = self.u_air.reshape(1, 3)
         self.blocks, self.dl, self._compiled = drag_blocks(scene, self.config["include_spider"])

@@ -36,6 +36,8 @@ import math
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, gmres
 
+from gossamer_plugins.rft.term import resistance_coefficients
+
 EULER_GAMMA = 0.5772156649015329
 # Complex step of the Jacobian action: the largest displacement times it, in m (no subtraction, so no
 # cancellation: any value far below the round-off of positions serves).
@@ -44,12 +46,6 @@ INNER_RESTART = 60
 # A solve that needs more GMRES iterations than this on a reused near-field LU factors a fresh one.
 LU_FRESH_ITERATIONS = 12
 INNER_RESTARTS = 3   # GMRES cycles of INNER_RESTART iterations at most (past them it stagnates at round-off)
-
-
-def resistance_coefficients(viscosity: float, length: float, radius: float) -> tuple[float, float]:
-    """RFT's eta_par = 2 pi mu/(ln(l/a) - 1/2) and eta_perp = 4 pi mu/(ln(l/a) + 1/2) (Pa s), paper Eq. RFT."""
-    log = math.log(length / radius)
-    return 2.0 * math.pi * viscosity / (log - 0.5), 4.0 * math.pi * viscosity / (log + 0.5)
 
 
 class NearPairs:
@@ -67,6 +63,7 @@ class NearPairs:
         from gossamer_plugins.slender_body.kernels import pair_matrices
 
         n = x.shape[0]
+        self.neighbours, self.share, self.inner, self.outer = neighbours, share, inner, outer
         pairs = cKDTree(x).query_pairs(outer, output_type="ndarray")
         target = np.concatenate([pairs[:, 0], pairs[:, 1]])
         source = np.concatenate([pairs[:, 1], pairs[:, 0]])
@@ -93,7 +90,7 @@ class NearPairs:
             _, at = np.unique(owner, return_index=True)
             self.closest_node[owner[at]] = self.source[index[at]]
 
-    def induced_derivative(self, x, F, dx, neighbours, share, inner, outer):
+    def induced_derivative(self, x, F, dx):
         """8 pi mu times d(induced velocity)/dx dx at fixed F: the point sum analytically, the near pairs
         by a complex step of their kernel."""
         from gossamer_plugins.slender_body.kernels import pair_velocities, stokeslet_gradient_sum
@@ -107,8 +104,8 @@ class NearPairs:
         if scale > 0.0 and self.target.size:
             h = COMPLEX_STEP / scale
             near = np.zeros(x.shape, dtype=complex)
-            pair_velocities(np.ascontiguousarray(x + 1j * h * dx), self.start, self.source, neighbours, share,
-                            inner, outer, F, near)
+            pair_velocities(np.ascontiguousarray(x + 1j * h * dx), self.start, self.source, self.neighbours,
+                            self.share, self.inner, self.outer, F, near)
             out = out + near.imag / h
         return out
 
@@ -250,8 +247,7 @@ class Mobility:
         tc = self.tangents(x + 1j * h * dx)
         tF = np.sum(tc * F, axis=1)
         local = (((self.alpha_par - self.alpha_perp) * tF)[:, None] * tc).imag / h
-        induced = self.near_pairs(x).induced_derivative(x, F, dx, self.neighbours, self.share, self.inner,
-                                                        self.outer)
+        induced = self.near_pairs(x).induced_derivative(x, F, dx)
         return local + induced / (8.0 * math.pi * self.mu)
 
     def near_operator(self, x, t, R):

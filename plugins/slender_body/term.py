@@ -18,14 +18,13 @@ stokes_drag terms exactly.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from gossamer import CaseError, Key, MatrixFreeTerm, RunFailure, hookimpl
 from gossamer.core.case import at_least, non_negative
 from gossamer_plugins.rft.term import drag_blocks
 from gossamer_plugins.slender_body.mobility import Mobility, apply_blocks
+from gossamer_plugins.stokes_drag import stokes_coefficient
 
 # The cells must be long against the radius for a thread to be slender on the scale of its nodes.
 MIN_CELL_RADII = 20.0
@@ -91,7 +90,7 @@ class SlenderBodyDrag(MatrixFreeTerm):
         next_ = np.where(along == n_per - 1, -1, np.arange(n) + 1)
         s = (along + 1) * dl
         prev[0], next_[0], s[0] = -1, -1, 0.0
-        self.body_drag = 6.0 * math.pi * air["viscosity"] * case["spider"]["radius"]   # N s/m
+        self.body_drag = stokes_coefficient(case)   # N s/m
         self.mobility = Mobility(prev, next_, s, s - 0.5 * dl, np.minimum(s + 0.5 * dl, length),
                                  np.full(n, 0.5 * dl), np.full(n, length), air["viscosity"], radius, length, dl,
                                  self.config["inner"], self.config["outer"], hub=0,
