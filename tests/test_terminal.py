@@ -268,6 +268,34 @@ def test_unstable_terminal_states_are_left_along_their_mode_and_the_last_reporte
         assert f"UNSTABLE (growth rate {terminal['growth_rate']:.3g} 1/s) after {escapes} escapes" in summary["message"]
 
 
+def test_the_rigid_motions_are_neutral_by_their_shape_whatever_their_computed_growth_rate():
+    """Four uniformly charged threads at F_l_bar = 0.7 (RFT): the terminal state is balanced to a steady
+    residual of 7e-9 F_ref, which moves the computed lambda of the rotation about the vertical to
+    +1.2e-6 sigma, above the size rule (NEUTRAL_RATE): the check used to call the state unstable and
+    chase a mode of growth rate 4e-7 1/s for 500 steps. The slow modes near zero are the rigid
+    motions by shape, the damped ones are not, and the solve ends stable."""
+    from pathlib import Path
+
+    from gossamer.core.case import load_case
+    from gossamer.drivers.terminal import RIGID_SHARE, TerminalSolver
+
+    Q = 0.7 * 1e-6 * 9.81 / 7.41e3
+    keys = ["threads.count=4", 'charge.distribution="uniform"', f"charge.total={Q!r}", 'time.mode="terminal"',
+            "output.vtk=false", "output.progress=0.0"]
+    path = Path(__file__).parent.parent / "cases" / "paper" / "multi_thread_tip.toml"
+    sim = Simulation(load_case(path, keys), None, echo=False)
+    summary = sim.run()
+    assert summary["status"] == "finished" and summary["terminal"]["converged"], summary["message"]
+    assert summary["terminal"]["stable"] and summary["terminal"]["growth_rate"] == 0.0
+    solver = TerminalSolver(sim)
+    V = sim.integrator.v[:3].copy()
+    lam, X, pos, sigma = solver.slow_modes(V)
+    share = solver.rigid_share(X, pos)
+    near_zero, damped = np.abs(lam) < 1e-3 * sigma, lam.real < -0.1 * sigma
+    assert near_zero.sum() == 4 and damped.sum() >= 6
+    assert np.all(share[near_zero] >= RIGID_SHARE) and np.all(share[damped] < 0.5)
+
+
 def test_a_thread_folded_back_on_itself_is_measured_as_a_sharp_turn():
     """The fold warning's measure: the largest angle between consecutive edges of a thread."""
     from gossamer.drivers.terminal import FOLD_ANGLE, max_turning_angle

@@ -52,6 +52,10 @@ from gossamer.core.force_term import StepContext
 
 ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
 # (or a tenth of the largest mismatch since it left: the unstable motion is over)
+# Modes with |lambda| <= NEUTRAL_RATE sigma, or at least RIGID_SHARE of their norm a rigid translation or
+# the rotation about the vertical, are neutral: the stability check leaves them out.
+NEUTRAL_RATE = 1e-6
+RIGID_SHARE = 0.999
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
 
@@ -298,15 +302,36 @@ class TerminalSolver:
     def growth_rate(self, V: np.ndarray, k: int = 12) -> tuple[float, tuple | None]:
         """Largest growth rate (1/s) among the slow modes of :meth:`slow_modes`, and that mode.
 
-        The rigid rotation about the vertical (lambda = 0) is left out. Returns (0, None) when
-        all are stable.
+        The neutral modes are left out: the rigid translations and the rotation about the vertical
+        (lambda = 0), recognised by their shape (:meth:`rigid_share`), since the state is balanced only
+        to its steady residual, which moves the rotation's computed lambda off zero (measured: 1.2e-6
+        sigma at a residual of 5e-9 F_ref), and by their size (|lambda| <= NEUTRAL_RATE sigma).
+        Returns (0, None) when all are stable.
         """
         lam, X, pos, sigma = self.slow_modes(V, k)
-        keep = np.abs(lam) > 1e-6 * sigma  # the rotation about the vertical and other neutral modes
-        if not keep.any() or lam[keep].real.max() <= 1e-6 * sigma:
+        rigid = self.rigid_share(X, pos) >= RIGID_SHARE
+        keep = (np.abs(lam) > NEUTRAL_RATE * sigma) & ~rigid
+        if not keep.any() or lam[keep].real.max() <= NEUTRAL_RATE * sigma:
             return 0.0, None
         i = np.flatnonzero(keep)[np.argmax(lam[keep].real)]
         return float(lam[i].real), (pos, np.real(X[:, i]))
+
+    def rigid_share(self, X: np.ndarray, pos: np.ndarray) -> np.ndarray:
+        """Share of each mode (column of X, on the free position DOFs ``pos``) that is a rigid motion.
+
+        |P x| / |x| with P the orthogonal projector on the rigid translations and the rotation
+        e_z x (x_i - x_0) about the vertical through the spider: 1 for a neutral mode.
+        """
+        free = self.assembler.free
+        r = self.scene.positions(self.integ.q) - self.scene.positions(self.integ.q)[0]
+        motions = []
+        for field in [*np.eye(3), None]:
+            d = np.zeros(self.scene.ndof)
+            self.scene.positions(d)[:] = np.cross([0.0, 0.0, 1.0], r) if field is None else field
+            motions.append(d[free][pos])
+        basis, _ = np.linalg.qr(np.stack(motions, axis=1))
+        norms = np.linalg.norm(X, axis=0)
+        return np.linalg.norm(basis.conj().T @ X, axis=0) / np.where(norms > 0.0, norms, 1.0)
 
     def slow_modes(self, V: np.ndarray, k: int = 12):
         """The k eigenvalues lambda (1/s) of C d(delta)/dt = -K delta nearest sigma = |V|/l_t.
