@@ -325,9 +325,9 @@ class TerminalSolver:
         free = self.assembler.free
         r = self.scene.positions(self.integ.q) - self.scene.positions(self.integ.q)[0]
         motions = []
-        for field in [*np.eye(3), None]:
+        for direction in [*np.eye(3), None]:
             d = np.zeros(self.scene.ndof)
-            self.scene.positions(d)[:] = np.cross([0.0, 0.0, 1.0], r) if field is None else field
+            self.scene.positions(d)[:] = np.cross([0.0, 0.0, 1.0], r) if direction is None else direction
             motions.append(d[free][pos])
         basis, _ = np.linalg.qr(np.stack(motions, axis=1))
         norms = np.linalg.norm(X, axis=0)
