@@ -130,6 +130,22 @@ def test_trajectories_of_a_campaign_and_an_xy_figure(lift_campaign, tmp_path):
     assert {r["group"] for r in rows} == {"n_t=1", "n_t=2"} and len(rows) == 6
 
 
+def test_the_xy_figure_draws_an_unconverged_terminal_state_open(tmp_path):
+    """A terminal solve that failed but left a velocity is drawn (open, steady = False), a stable one
+    shut; a failed march with no velocity is left out."""
+    table = ResultsTable(tmp_path / "results.csv")
+    table.add({"case_id": "a", "status": "finished", "mode": "terminal", "n_t": 1, "terminal_velocity": -0.1,
+               "terminal_stable": True})
+    table.add({"case_id": "b", "status": "failed", "mode": "terminal", "n_t": 2, "terminal_velocity": -0.2})
+    table.add({"case_id": "c", "status": "failed", "mode": "march", "n_t": 4})
+    png, data = plot(tmp_path / "results.csv", figure="xy", x="n_t", y="terminal_velocity")
+    assert is_png(png)
+    rows = {r["case_id"]: r for r in read_csv(data)}
+    assert set(rows) == {"a", "b"}
+    assert rows["a"]["steady"] == "true" and rows["b"]["steady"] == "false"
+    assert float(rows["b"]["terminal_velocity"]) == -0.2
+
+
 def test_plot_command_and_its_refusals(lift_campaign, tmp_path):
     result = subprocess.run([sys.executable, "-m", "gossamer.apps.cli", "plot", str(lift_campaign), "--figure",
                              "viscous", "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)

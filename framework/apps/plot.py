@@ -337,27 +337,35 @@ def run_start(run: Path) -> float | None:
 
 
 def xy_figure(rows, x: str, y: str, group: list[str] | None, logx=False, logy=False, title=None):
+    """Column y against column x, a line per group; points that are not steady answers drawn open."""
     plt = pyplot()
     if not x or not y:
         raise CaseError("--figure xy", "", "the xy figure needs the columns to plot", "give --x COLUMN --y COLUMN")
     fig, ax = plt.subplots(figsize=(6.4, 4.8))
     groups: dict[str, list[dict]] = {}
-    for row in finished(rows):
+    for row in drawn(rows):
         key = ", ".join(f"{g}={row.get(g)}" for g in group) if group else "all"
         groups.setdefault(key, []).append(row)
     data = []
     for key, members in sorted(groups.items()):
-        pts = sorted((number(value(r, x)), number(y_value(r, y)), r.get("case_id")) for r in members)
-        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", ms=3, lw=1, label=key)
-        data.extend({"group": key, "case_id": c, x: a, y: b} for a, b, c in pts)
+        pts = sorted((number(value(r, x)), number(y_value(r, y)), str(r.get("case_id")), is_steady(r))
+                     for r in members)
+        line, = ax.plot([p[0] for p in pts], [p[1] for p in pts], "-", lw=1, label=key)
+        shut, hollow = [p for p in pts if p[3] is not False], [p for p in pts if p[3] is False]
+        ax.scatter([p[0] for p in shut], [p[1] for p in shut], color=line.get_color(), s=12, zorder=3)
+        ax.scatter([p[0] for p in hollow], [p[1] for p in hollow], facecolors="none", edgecolors=line.get_color(),
+                   s=28, zorder=3)
+        data.extend({"group": key, "case_id": c, x: a, y: b, "steady": st} for a, b, c, st in pts)
     if logx:
         ax.set_xscale("log")
     if logy:
         ax.set_yscale("log")
     ax.set_xlabel(x)
     ax.set_ylabel(y)
-    if title:
-        ax.set_title(title)
+    unsteady = any(d["steady"] is False for d in data)
+    if title or unsteady:
+        ax.set_title((title or "") + ("  (open: not steady, not converged or unstable)" if unsteady else ""),
+                     fontsize=10)
     if group:
         ax.legend(fontsize=7)
     fig.tight_layout()
