@@ -249,3 +249,33 @@ def test_the_stability_check_splits_the_slender_body_action_into_damping_and_sti
     np.testing.assert_allclose(np.sort_complex(lam), exact, rtol=0, atol=1e-6 * scale)
     stiffness_only = nearest(C, K + a1)
     assert np.abs(stiffness_only - exact).max() > 1e-3 * scale
+
+
+def test_a_slender_body_terminal_solve_starts_from_the_rft_terminal_state_and_ends_where_rest_does():
+    """terminal.start: auto is local_drag under slender_body (rest under RFT, where local_drag has nothing
+    to do); the local-drag start takes over the RFT terminal state and ends on the same slender-body
+    state as the solve from rest, to the terminal tolerance."""
+    from gossamer.drivers.simulation import Simulation
+    from gossamer.drivers.terminal import terminal_start
+
+    def raw(start, hydrodynamics="slender_body"):
+        return {"threads": {"count": 2, "nodes": 8, "length": 0.5}, "charge": {"total": 2.5e-9},
+                "air": {"hydrodynamics": hydrodynamics}, "field": {"model": "uniform", "E0": 7.41e3},
+                "time": {"mode": "terminal"}, "terminal": {"start": start, "stability": False},
+                "output": {"vtk": False, "progress": 0.0}}
+
+    assert terminal_start(case_from_dict(raw("auto")))[0] == "local_drag"
+    assert terminal_start(case_from_dict(raw("auto", "rft")))[0] == "rest"
+    assert terminal_start(case_from_dict(raw("local_drag", "rft"))) == \
+        ("rest", "terminal.start = local_drag, and the case's drag is local already")
+    runs = {start: Simulation(case_from_dict(raw(start)), None, echo=False).run() for start in ("rest", "auto")}
+    rest, warm = runs["rest"]["terminal"], runs["auto"]["terminal"]
+    assert rest["converged"] and warm["converged"]
+    assert rest["start"] == "rest" and "start_steps" not in rest
+    assert warm["start"] == "local_drag" and warm["start_converged"] and warm["start_steps"] > 0
+    rft = Simulation(case_from_dict(raw("rest", "rft")), None, echo=False).run()
+    v_rest, v_warm = runs["rest"]["terminal_velocity"], runs["auto"]["terminal_velocity"]
+    # Measured: 4.6e-10 and 2.6e-9 apart (terminal.tolerance 1e-9 on the velocities).
+    assert v_warm == pytest.approx(v_rest, rel=5e-9)
+    assert runs["auto"]["tip_spread"] == pytest.approx(runs["rest"]["tip_spread"], rel=3e-8)
+    assert abs(v_warm - rft["terminal_velocity"]) > 1e-3 * abs(v_rest)   # the start is not the answer

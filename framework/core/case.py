@@ -164,6 +164,10 @@ SCHEMA: dict[str, dict[str, Key]] = {
                          "leave an unstable state along its unstable mode"),
         "escapes": Key("int", 3, "-", "terminal mode: unstable states left before the solve stops at one "
                        "(reported unstable)", at_least(0)),
+        "start": Key("str", "auto", "-", "terminal mode: where the pseudo-time march starts. rest: the case's "
+                     "start state; local_drag: the terminal state with the local RFT drag (air.hydrodynamics = "
+                     "\"rft\"), from which a non-local drag starts on an open cone; auto: local_drag for "
+                     "slender_body, else rest (docs/terminal.md)", None, ("auto", "rest", "local_drag")),
     },
     "constraints": {
         "fixed_nodes": Key("ints", [], "-", "node indices held at their initial position (0 is the spider)"),

@@ -425,6 +425,55 @@ def write_table(path: Path, rows) -> None:
                              int(row[11])])
 
 
+def terminal_start(case) -> tuple[str, str]:
+    """(where the pseudo-time march starts, why): ``terminal.start`` resolved; "rest" or "local_drag"."""
+    given = case["terminal"]["start"]
+    local = case["air"]["hydrodynamics"] == "rft"
+    if given == "auto":
+        if local:
+            return "rest", "auto: the case's start state"
+        return "local_drag", ("auto: a non-local drag starts from the terminal state with RFT drag, an open cone, "
+                              "not from the start bundle, where every node has every thread within its near-pair "
+                              "distance")
+    if given == "local_drag" and local:
+        return "rest", "terminal.start = local_drag, and the case's drag is local already"
+    return given, f"terminal.start = {given}"
+
+
+def start_from_local_drag(sim) -> dict:
+    """Solve ``sim``'s case with RFT drag for its terminal state and start ``sim`` from it.
+
+    The state (positions, twist angles, velocity V of every node) and the terms' internal state (the
+    rods' reference frames) are taken over. Returns the start's statistics (``start_*``); where the local
+    solve does not converge, ``sim`` keeps its start state (``start_converged`` false).
+    """
+    import copy
+
+    from gossamer.core.case import Case
+    from gossamer.drivers.simulation import Simulation
+
+    data = copy.deepcopy(sim.case.data)
+    data["air"]["hydrodynamics"] = "rft"
+    local = Simulation(Case(data, sim.case.source, sim.case.base_dir), None, manager=sim.manager, echo=False)
+    wall0 = clock.perf_counter()
+    try:
+        result = TerminalSolver(local).solve()
+    except (RunFailure, PluginError) as error:
+        result = TerminalResult(message=str(error))
+    started = {"start_converged": result.converged, "start_steps": result.steps,
+               "start_newton_iterations": result.newton_iterations,
+               "start_wall_time": clock.perf_counter() - wall0, "start_message": result.message}
+    if result.converged:
+        sim.integrator.q[:] = local.integrator.q
+        sim.integrator.v[:] = local.integrator.v
+        states = {term.name: term.state() for term in local.terms}
+        for term in sim.terms:
+            if term.name in states and states[term.name]:
+                term.restore({k: np.array(v, copy=True) for k, v in states[term.name].items()})
+    local.solver.destroy()
+    return started
+
+
 def run_terminal(sim) -> dict:
     """Solve ``sim``'s case for its terminal state; write case.toml, terminal.csv, summary.json and a frame."""
     from gossamer.io.files import write_atomic, write_json
@@ -438,6 +487,15 @@ def run_terminal(sim) -> dict:
     sim.say(sim.describe() + f"\nterminal solve in the far field E0 = {scene.field_model.far_field():g} V/m "
             f"(uniform), tolerance {case['terminal']['tolerance']:g}")
     wall0, cpu0 = clock.perf_counter(), clock.process_time()
+    start, why = terminal_start(case)
+    sim.say(f"terminal start: {start} ({why})")
+    started = start_from_local_drag(sim) if start == "local_drag" else {}
+    if started:
+        sim.say(f"terminal start: the local-drag state after {started['start_steps']} pseudo-time steps, "
+                f"{started['start_wall_time']:.3g} s" if started["start_converged"] else
+                f"terminal start: the local-drag solve did not converge ({started.pop('start_message')}); "
+                f"the solve starts from rest")
+        started.pop("start_message", None)
     solver = TerminalSolver(sim)
     progress_every, last, count = case["output"]["progress"], [wall0], [0]
 
@@ -483,7 +541,7 @@ def run_terminal(sim) -> dict:
         "final_position": integ.q[:3].tolist(),
         "final_velocity": integ.v[:3].tolist(),
         "reference_force": scene.reference_force,
-        "terminal": result.summary(case["terminal"]["tolerance"]),
+        "terminal": {**result.summary(case["terminal"]["tolerance"]), "start": start, **started},
         **sim.observables(None, None, dt_ref, shape, steady=steady),
     }
     turning = max_turning_angle(scene, integ.q)
