@@ -216,6 +216,10 @@ def test_terminal_keys_leave_the_id_of_a_marched_case_alone():
     assert terminal.case_id != march.case_id
     assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {"tolerance": 1e-6}}).case_id \
         != terminal.case_id
+    # Where the march starts is left out of a terminal case's id: ids from before the key stay valid.
+    for start in ("rest", "local_drag"):
+        assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {"start": start}}).case_id \
+            == terminal.case_id
 
 
 def test_stability_check_sees_the_far_pairs_applied_matrix_free():

@@ -232,12 +232,17 @@ def case_id(data: dict[str, Any]) -> str:
     ``[terminal]`` out: they do not change its result, and the ids of the cases
     run before they existed stay valid (campaign tables, checkpoints). A
     uniformly charged case carries the rule's name, so that it never takes
-    the id of a case run when "uniform" meant the equal share.
+    the id of a case run when "uniform" meant the equal share. ``terminal.start``
+    is left out too: where the pseudo-time march starts is how the terminal
+    state is found, and the ids of the terminal cases run before it existed
+    stay valid.
     """
     if data.get("time", {}).get("mode", "march") == "march":
         data = {k: v for k, v in data.items() if k != "terminal"}
         if "time" in data:
             data["time"] = {k: v for k, v in data["time"].items() if k != "mode"}
+    elif "start" in data.get("terminal", {}):
+        data = {**data, "terminal": {k: v for k, v in data["terminal"].items() if k != "start"}}
     if data.get("charge", {}).get("distribution") == "uniform":
         data = {**data, "uniform_rule": "voronoi"}  # "uniform" once meant the equal share: new ids for new physics
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
