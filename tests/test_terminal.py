@@ -300,6 +300,30 @@ def test_the_rigid_motions_are_neutral_by_their_shape_whatever_their_computed_gr
     assert np.all(share[near_zero] >= RIGID_SHARE) and np.all(share[damped] < 0.5)
 
 
+def test_marginal_modes_are_neutral_and_counted_faster_ones_grow(monkeypatch):
+    """growth_rate on given slow modes: a non-rigid mode growing at 1e-4 sigma (a soft rearrangement of the
+    tips, whose computed lambda changes sign from state to state; no escape could follow it) is marginal,
+    not unstable; one at 2e-3 sigma, above NEUTRAL_RATE, is the growth rate, with its mode."""
+    from gossamer.drivers.terminal import NEUTRAL_RATE, TerminalSolver
+
+    sim = Simulation(case_from_dict(raw_case({"model": "uniform", "E0": 7.41e3}, count=3, nodes=6)), None,
+                     echo=False)
+    solver = TerminalSolver(sim)
+    pos = np.flatnonzero(sim.scene.position_dof[sim.assembler.free])
+    rng = np.random.default_rng(1)
+    X = rng.standard_normal((pos.size, 2))         # not rigid motions: a rigid share of about 0.1
+    sigma = 0.5
+    assert np.all(solver.rigid_share(X, pos) < 0.5)
+    for rate, unstable in ((1e-4, False), (2e-3, True)):
+        lam = np.array([rate * sigma, -2.0 * sigma], dtype=complex)
+        monkeypatch.setattr(solver, "slow_modes", lambda V, k=12: (lam, X, pos, sigma))
+        growth, mode, marginal = solver.growth_rate(np.zeros(3))
+        assert (growth > 0.0) == unstable and (mode is not None) == unstable
+        assert marginal == (0 if unstable else 1)
+        if unstable:
+            assert growth == pytest.approx(rate * sigma) and rate > NEUTRAL_RATE
+
+
 def test_a_thread_folded_back_on_itself_is_measured_as_a_sharp_turn():
     """The fold warning's measure: the largest angle between consecutive edges of a thread."""
     from gossamer.drivers.terminal import FOLD_ANGLE, max_turning_angle

@@ -52,9 +52,10 @@ from gossamer.core.force_term import StepContext
 
 ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
 # (or a tenth of the largest mismatch since it left: the unstable motion is over)
-# Modes with |lambda| <= NEUTRAL_RATE sigma, or at least RIGID_SHARE of their norm a rigid translation or
-# the rotation about the vertical, are neutral: the stability check leaves them out.
-NEUTRAL_RATE = 1e-6
+# Modes with |Re lambda| <= NEUTRAL_RATE sigma (e-folding over more than 1000 l_t/|V|, longer than the escape
+# of terminal.max_steps steps of at most terminal.dt_max can follow), or at least RIGID_SHARE of their norm a
+# rigid translation or the rotation about the vertical, are neutral: the stability check leaves them out.
+NEUTRAL_RATE = 1e-3
 RIGID_SHARE = 0.999
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
@@ -271,10 +272,12 @@ class TerminalSolver:
                                f"(tolerance {tol:g}), steady residual {res.steady_residual:.2e}")
                 if not cfg["stability"]:
                     return res
-                growth, mode = self.growth_rate(V)
+                growth, mode, marginal = self.growth_rate(V)
                 res.growth_rate, res.stable = growth, growth <= 0.0
                 if res.stable:
-                    res.message += f"; stable (slowest modes checked, largest growth rate {growth:.2e} 1/s)"
+                    res.message += (f"; stable (slowest modes checked, largest growth rate {growth:.2e} 1/s"
+                                    + (f"; {marginal} marginal mode(s), |growth rate| <= {NEUTRAL_RATE:g} |V|/l_t"
+                                       if marginal else "") + ")")
                     return res
                 if res.escapes >= cfg["escapes"]:
                     res.message += (f"; UNSTABLE (growth rate {growth:.3g} 1/s) after {res.escapes} escapes "
@@ -299,22 +302,26 @@ class TerminalSolver:
                        f"Fix: raise terminal.max_steps or terminal.growth_max, or loosen terminal.tolerance")
         return res
 
-    def growth_rate(self, V: np.ndarray, k: int = 12) -> tuple[float, tuple | None]:
-        """Largest growth rate (1/s) among the slow modes of :meth:`slow_modes`, and that mode.
+    def growth_rate(self, V: np.ndarray, k: int = 12) -> tuple[float, tuple | None, int]:
+        """Largest growth rate (1/s) among the slow modes of :meth:`slow_modes`, that mode, and how many
+        modes other than the rigid motions are marginal (|Re lambda| <= NEUTRAL_RATE sigma).
 
-        The neutral modes are left out: the rigid translations and the rotation about the vertical
+        Neutral modes are left out: the rigid translations and the rotation about the vertical
         (lambda = 0), recognised by their shape (:meth:`rigid_share`), since the state is balanced only
         to its steady residual, which moves the rotation's computed lambda off zero (measured: 1.2e-6
-        sigma at a residual of 5e-9 F_ref), and by their size (|lambda| <= NEUTRAL_RATE sigma).
-        Returns (0, None) when all are stable.
+        sigma at a residual of 5e-9 F_ref), and marginal modes, by their size: soft rearrangements of the
+        tips whose computed lambda changes sign from state to state at 1e-4 sigma, whose growth no
+        escape could follow. Returns (0, None, marginal) when all are stable.
         """
         lam, X, pos, sigma = self.slow_modes(V, k)
         rigid = self.rigid_share(X, pos) >= RIGID_SHARE
-        keep = (np.abs(lam) > NEUTRAL_RATE * sigma) & ~rigid
-        if not keep.any() or lam[keep].real.max() <= NEUTRAL_RATE * sigma:
-            return 0.0, None
+        small = np.abs(lam.real) <= NEUTRAL_RATE * sigma
+        marginal = int(np.count_nonzero(small & ~rigid))
+        keep = ~small & ~rigid
+        if not keep.any() or lam[keep].real.max() <= 0.0:
+            return 0.0, None, marginal
         i = np.flatnonzero(keep)[np.argmax(lam[keep].real)]
-        return float(lam[i].real), (pos, np.real(X[:, i]))
+        return float(lam[i].real), (pos, np.real(X[:, i])), marginal
 
     def rigid_share(self, X: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Share of each mode (column of X, on the free position DOFs ``pos``) that is a rigid motion.
