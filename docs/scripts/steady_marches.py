@@ -6,6 +6,8 @@ the table docs/results/steady/marches.csv holds the march's state at its end nex
 campaign's terminal state (docs/results/steady/lift.results.csv).
 
     .venv/bin/python docs/scripts/steady_marches.py            # march the points, write the CSV
+    .venv/bin/python docs/scripts/steady_marches.py --terminal-only   # keep the marches, take the campaign's
+                                                                      # terminal states afresh
 """
 
 from __future__ import annotations
@@ -38,14 +40,24 @@ def march(distribution: str, n_t: int, lift: float, charge: float, t_end: float)
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--t-end", type=float, default=120.0, help="march length (s)")
+    p.add_argument("--terminal-only", action="store_true",
+                   help="keep the marches of the CSV and take the terminal states from the campaign's table again")
     args = p.parse_args(argv)
     terminal = {(r["charge.distribution"], r["threads.count"], round(r["F_l_bar"], 6)): r
                 for r in read_results(DATA / "lift.results.csv")}
+    marched = {(r["distribution"], r["n_t"], round(r["F_l_bar"], 6)): r
+               for r in read_results(DATA / "marches.csv")} if args.terminal_only else {}
     rows = []
     for distribution, n_t, lift in POINTS:
         t = terminal[(distribution, n_t, lift)]
-        s = march(distribution, n_t, lift, t["charge.total"], args.t_end)
-        rows.append({"distribution": distribution, "n_t": n_t, "F_l_bar": lift, "march_t_end": args.t_end,
+        if args.terminal_only:
+            kept = marched[(distribution, n_t, lift)]
+            s = {"t_end": kept["march_t_end"], "steady": kept["march_steady"], "v_bar": kept["march_v_bar"],
+                 "tip_spread": kept["march_tip_spread"], "cone_half_angle": kept["march_cone_half_angle"],
+                 "wall_time": kept["march_wall"]}
+        else:
+            s = {**march(distribution, n_t, lift, t["charge.total"], args.t_end), "t_end": args.t_end}
+        rows.append({"distribution": distribution, "n_t": n_t, "F_l_bar": lift, "march_t_end": s["t_end"],
                      "march_steady": s["steady"], "march_v_bar": s["v_bar"], "march_tip_spread": s["tip_spread"],
                      "march_cone_half_angle": s["cone_half_angle"], "march_wall": s["wall_time"],
                      "terminal_status": t["status"], "terminal_stable": t["terminal_stable"],
