@@ -324,6 +324,26 @@ def test_marginal_modes_are_neutral_and_counted_faster_ones_grow(monkeypatch):
             assert growth == pytest.approx(rate * sigma) and rate > NEUTRAL_RATE
 
 
+def test_the_slow_modes_do_not_depend_on_the_eigensolves_before():
+    """The stability check's Arnoldi starts from a fixed vector: at one state the slow modes come out the
+    same before and after another case's eigensolve in the same process (ARPACK's own random start moved
+    with every call, and with it which of two degenerate unstable modes a solve left)."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import eigs
+
+    from gossamer.drivers.terminal import TerminalSolver
+
+    sim = Simulation(case_from_dict(raw_case({"model": "uniform", "E0": 7.41e3}, 2.5e-9, "uniform", count=3,
+                                             nodes=12)), None, echo=False)
+    solver = TerminalSolver(sim)
+    assert solver.solve().converged
+    V = sim.integrator.v[:3].copy()
+    first = solver.slow_modes(V)
+    eigs(sp.diags(np.arange(1.0, 41.0)), k=3)          # another eigensolve, with ARPACK's random start
+    again = solver.slow_modes(V)
+    assert np.array_equal(first[0], again[0]) and np.array_equal(first[1], again[1])
+
+
 def test_a_thread_folded_back_on_itself_is_measured_as_a_sharp_turn():
     """The fold warning's measure: the largest angle between consecutive edges of a thread."""
     from gossamer.drivers.terminal import FOLD_ANGLE, max_turning_angle

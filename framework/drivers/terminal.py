@@ -408,7 +408,11 @@ class TerminalSolver:
         else:
             inverse = lu.solve
         op = LinearOperator((n, n), matvec=lambda x: inverse(damping @ x), dtype=float)
-        theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-8 if asm.matrix_free else 1e-10, maxiter=20 * n)
+        # A fixed start vector: ARPACK's own random one follows the process's earlier calls, so that which of
+        # two degenerate unstable modes is left (and the state the solve ends on) depended on the cases before.
+        start = np.random.default_rng(0).standard_normal(n)
+        theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-8 if asm.matrix_free else 1e-10, maxiter=20 * n,
+                        v0=start)
         return sigma - 1.0 / theta, X, pos, sigma
 
     def perturb(self, mode) -> None:
