@@ -279,3 +279,24 @@ def test_a_slender_body_terminal_solve_starts_from_the_rft_terminal_state_and_en
     assert v_warm == pytest.approx(v_rest, rel=5e-9)
     assert runs["auto"]["tip_spread"] == pytest.approx(runs["rest"]["tip_spread"], rel=3e-8)
     assert abs(v_warm - rft["terminal_velocity"]) > 1e-3 * abs(v_rest)   # the start is not the answer
+
+
+def test_a_local_drag_start_that_does_not_converge_leaves_the_start_state_and_says_so():
+    from gossamer.drivers.simulation import Simulation
+    from gossamer.drivers.terminal import start_from_local_drag
+
+    raw = {"threads": {"count": 2, "nodes": 8, "length": 0.5}, "charge": {"total": 2.5e-9},
+           "air": {"hydrodynamics": "slender_body"}, "field": {"model": "uniform", "E0": 7.41e3},
+           "time": {"mode": "terminal"}, "terminal": {"max_steps": 2, "stability": False},
+           "output": {"vtk": False, "progress": 0.0}}
+    said = []
+    sim = Simulation(case_from_dict(raw), None, echo=False)
+    sim.say = said.append
+    q0 = sim.integrator.q.copy()
+    started = start_from_local_drag(sim)
+    assert started["start_converged"] is False and started["start_steps"] == 2
+    assert "did not converge" in started["start_message"]
+    assert np.array_equal(sim.integrator.q, q0)
+    summary = sim.run()
+    assert summary["status"] == "failed" and summary["terminal"]["start_converged"] is False
+    assert any("the local-drag solve did not converge" in line for line in said)

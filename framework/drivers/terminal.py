@@ -502,11 +502,11 @@ def run_terminal(sim) -> dict:
     sim.say(f"terminal start: {start} ({why})")
     started = start_from_local_drag(sim) if start == "local_drag" else {}
     if started:
+        local_message = started.pop("start_message")
         sim.say(f"terminal start: the local-drag state after {started['start_steps']} pseudo-time steps, "
                 f"{started['start_wall_time']:.3g} s" if started["start_converged"] else
-                f"terminal start: the local-drag solve did not converge ({started.pop('start_message')}); "
-                f"the solve starts from rest")
-        started.pop("start_message", None)
+                f"terminal start: the local-drag solve did not converge ({local_message}); the solve starts "
+                f"from the case's start state")
     solver = TerminalSolver(sim)
     progress_every, last, count = case["output"]["progress"], [wall0], [0]
 
