@@ -102,9 +102,16 @@ def same_but_digits(fresh: list[str], page: list[str], rtol: float = 2e-3) -> bo
     return True
 
 
-def test_the_steady_state_tables_of_the_results_page_are_those_of_the_campaigns():
+@pytest.mark.parametrize("page", ["results.md", "beyond-the-paper.md"])
+def test_the_steady_state_tables_of_the_results_pages_are_those_of_the_campaigns(page):
     """docs/scripts/steady_results.py rewrites every table of the steady-state sections of
-    docs/results.md from the campaigns' CSVs (docs/results/steady/); the page must be what it writes."""
-    done = subprocess.run([sys.executable, "docs/scripts/steady_results.py", "--check", "docs/results.md"],
+    docs/results.md and docs/beyond-the-paper.md from the campaigns' CSVs (docs/results/steady/); each
+    page must be what it writes, and every table is on one of them."""
+    done = subprocess.run([sys.executable, "docs/scripts/steady_results.py", "--check", f"docs/{page}"],
                           capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert done.returncode == 0, done.stdout + done.stderr
+    sys.path.insert(0, str(ROOT / "docs" / "scripts"))
+    import steady_results
+
+    placed = [name for names in steady_results.PAGES.values() for name in names]
+    assert sorted(placed) == sorted(steady_results.SECTIONS)

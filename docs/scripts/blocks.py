@@ -31,19 +31,27 @@ def replace_block(text: str, kind: str, name: str, body: str) -> str:
     return f"{head}{begin}\n{body}\n{end}{rest.split(end, 1)[1]}"
 
 
-def main(sections: dict, kind: str, description: str, argv=None) -> int:
+def main(sections: dict, kind: str, description: str, argv=None, pages: dict | None = None) -> int:
     """The command line of a docs script whose ``sections`` (name -> function returning markdown) are
-    the page's blocks of ``kind``: print them, write them into a page (--doc) or compare (--check)."""
+    the page's blocks of ``kind``: print them, write them into a page (--doc) or compare (--check).
+    With ``pages`` (page file name -> its section names), a page given takes its own sections."""
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--doc", type=Path, help="write the sections into this page")
     p.add_argument("--check", type=Path, help="compare the sections with this page; exit 1 on a difference")
     p.add_argument("--only", help="comma-separated sections: " + ", ".join(sections))
     args = p.parse_args(argv)
-    names = [n.strip() for n in args.only.split(",")] if args.only else list(sections)
+    page = args.doc or args.check
+    if args.only:
+        names = [n.strip() for n in args.only.split(",")]
+    elif pages is not None and page is not None:
+        if page.name not in pages:
+            p.error(f"{page} holds none of these sections; pages: {', '.join(pages)}")
+        names = list(pages[page.name])
+    else:
+        names = list(sections)
     unknown = [n for n in names if n not in sections]
     if unknown:
         p.error(f"unknown section {unknown[0]!r}; sections: {', '.join(sections)}")
-    page = args.doc or args.check
     text = page.read_text() if page else ""
     if page:
         for name in names:

@@ -1,7 +1,8 @@
-"""The tables of docs/results.md's steady-state sections, from the campaigns' results.csv.
+"""The tables of docs/results.md's steady-state sections and of docs/beyond-the-paper.md, from the
+campaigns' results.csv.
 
     .venv/bin/python docs/scripts/steady_results.py                         # print every table
-    .venv/bin/python docs/scripts/steady_results.py --doc docs/results.md   # write them into the page
+    .venv/bin/python docs/scripts/steady_results.py --doc docs/results.md   # write a page's tables into it
     .venv/bin/python docs/scripts/steady_results.py --check docs/results.md # compare; exit 1 on a change
 
 The campaigns are the sweep files of cases/steady/, run with
@@ -284,5 +285,9 @@ def threads() -> str:
     return table(["n_t"] + [str(n) for n in counts], out)
 
 
+# Which page holds which table: the paper's figures, and what goes beyond them.
+PAGES = {"results.md": ["lift", "lift_shape", "viscous", "stiffness", "resolution", "marches", "large_spiders"],
+         "beyond-the-paper.md": ["hydrodynamics_threads", "hydrodynamics_lift", "threads"]}
+
 if __name__ == "__main__":
-    sys.exit(blocks.main(SECTIONS, "steady", __doc__.split("\n\n")[0]))
+    sys.exit(blocks.main(SECTIONS, "steady", __doc__.split("\n\n")[0], pages=PAGES))
