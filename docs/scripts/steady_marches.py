@@ -51,15 +51,13 @@ def main(argv=None) -> int:
     for distribution, n_t, lift in POINTS:
         t = terminal[(distribution, n_t, lift)]
         if args.terminal_only:
-            kept = marched[(distribution, n_t, lift)]
-            s = {"t_end": kept["march_t_end"], "steady": kept["march_steady"], "v_bar": kept["march_v_bar"],
-                 "tip_spread": kept["march_tip_spread"], "cone_half_angle": kept["march_cone_half_angle"],
-                 "wall_time": kept["march_wall"]}
+            march_cells = {k: v for k, v in marched[(distribution, n_t, lift)].items() if k.startswith("march_")}
         else:
-            s = {**march(distribution, n_t, lift, t["charge.total"], args.t_end), "t_end": args.t_end}
-        rows.append({"distribution": distribution, "n_t": n_t, "F_l_bar": lift, "march_t_end": s["t_end"],
-                     "march_steady": s["steady"], "march_v_bar": s["v_bar"], "march_tip_spread": s["tip_spread"],
-                     "march_cone_half_angle": s["cone_half_angle"], "march_wall": s["wall_time"],
+            s = march(distribution, n_t, lift, t["charge.total"], args.t_end)
+            march_cells = {"march_t_end": args.t_end, "march_steady": s["steady"], "march_v_bar": s["v_bar"],
+                           "march_tip_spread": s["tip_spread"], "march_cone_half_angle": s["cone_half_angle"],
+                           "march_wall": s["wall_time"]}
+        rows.append({"distribution": distribution, "n_t": n_t, "F_l_bar": lift, **march_cells,
                      "terminal_status": t["status"], "terminal_stable": t["terminal_stable"],
                      "terminal_v_bar": t["v_bar"], "terminal_tip_spread": t["tip_spread"],
                      "terminal_cone_half_angle": t["cone_half_angle"], "terminal_wall": t["wall_time"]})
