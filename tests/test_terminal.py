@@ -249,10 +249,11 @@ def test_stability_check_sees_the_far_pairs_applied_matrix_free():
 
 
 def test_unstable_terminal_states_are_left_along_their_mode_and_the_last_reported_unstable():
-    """Eight tip-charged threads at F_l_bar = 1.5: the pseudo-time march first reaches steady states whose
-    slowest modes grow (measured growth rates 1.2, 0.68 and 0.017 1/s); each is perturbed along its unstable
-    mode and left, up to terminal.escapes times. With 3 (the default) the fourth state is stable; with
-    fewer escapes allowed, the state reached last is the answer, reported UNSTABLE with its growth rate."""
+    """Eight tip-charged threads at F_l_bar = 1.5: the pseudo-time march first reaches a steady state whose
+    slow modes grow (the fastest at 1.2 1/s). It is perturbed along its slowest unstable mode and left; the
+    next state is stable, the lift campaign's (v_bar 2.12980585, reached there by following the fastest
+    mode three times, through states growing at 1.2, 0.68 and 0.017 1/s). With no escape allowed, the
+    first state is the answer, reported UNSTABLE with its growth rate."""
     from pathlib import Path
 
     from gossamer.core.case import load_case
@@ -262,14 +263,14 @@ def test_unstable_terminal_states_are_left_along_their_mode_and_the_last_reporte
             "output.progress=0.0"]
     path = Path(__file__).parent.parent / "cases" / "paper" / "multi_thread_tip.toml"
     default = Simulation(load_case(path, keys), None, echo=False).run()
-    assert default["terminal"]["stable"] and default["terminal"]["escapes"] == 3
+    assert default["terminal"]["stable"] and default["terminal"]["escapes"] == 1
     assert default["terminal"]["growth_rate"] == 0.0 and "UNSTABLE" not in default["message"]
-    for escapes in (0, 1, 2):
-        summary = Simulation(load_case(path, [*keys, f"terminal.escapes={escapes}"]), None, echo=False).run()
-        terminal = summary["terminal"]
-        assert summary["status"] == "finished" and terminal["stable"] is False
-        assert terminal["escapes"] == escapes and terminal["growth_rate"] > 0.0
-        assert f"UNSTABLE (growth rate {terminal['growth_rate']:.3g} 1/s) after {escapes} escapes" in summary["message"]
+    assert default["v_bar"] == pytest.approx(2.12980585, rel=1e-8)
+    summary = Simulation(load_case(path, [*keys, "terminal.escapes=0"]), None, echo=False).run()
+    terminal = summary["terminal"]
+    assert summary["status"] == "finished" and terminal["stable"] is False
+    assert terminal["escapes"] == 0 and terminal["growth_rate"] == pytest.approx(1.2, rel=0.05)
+    assert f"UNSTABLE (growth rate {terminal['growth_rate']:.3g} 1/s) after 0 escapes" in summary["message"]
 
 
 def test_the_rigid_motions_are_neutral_by_their_shape_whatever_their_computed_growth_rate():
@@ -316,12 +317,65 @@ def test_marginal_modes_are_neutral_and_counted_faster_ones_grow(monkeypatch):
     assert np.all(solver.rigid_share(X, pos) < 0.5)
     for rate, unstable in ((1e-4, False), (2e-3, True)):
         lam = np.array([rate * sigma, -2.0 * sigma], dtype=complex)
-        monkeypatch.setattr(solver, "slow_modes", lambda V, k=12: (lam, X, pos, sigma))
+        monkeypatch.setattr(solver, "slow_modes", lambda V, k=12, shift=1.0: (lam, X, pos, sigma))
         growth, mode, marginal = solver.growth_rate(np.zeros(3))
         assert (growth > 0.0) == unstable and (mode is not None) == unstable
         assert marginal == (0 if unstable else 1)
         if unstable:
             assert growth == pytest.approx(rate * sigma) and rate > NEUTRAL_RATE
+
+
+def test_the_second_probe_finds_the_fast_unstable_modes_and_the_escape_follows_the_slowest(monkeypatch):
+    """growth_rate on given modes: the probe about sigma sees only the rigid and damped modes (unstable
+    modes faster than about 2 sigma lie further from sigma than the damped ones), the probe about
+    FAST_PROBE sigma finds modes growing at 22 and 200 sigma: the growth rate is the faster, the escape
+    follows the slower. A mode the first probe finds is taken without the second probe."""
+    from gossamer.drivers.terminal import FAST_PROBE, TerminalSolver
+
+    sim = Simulation(case_from_dict(raw_case({"model": "uniform", "E0": 7.41e3}, count=3, nodes=6)), None,
+                     echo=False)
+    solver = TerminalSolver(sim)
+    pos = np.flatnonzero(sim.scene.position_dof[sim.assembler.free])
+    X = np.random.default_rng(2).standard_normal((pos.size, 3))
+    sigma, shifts = 0.5, []
+    probes = {1.0: np.array([-1.0, -2.0, -3.0]) * sigma, FAST_PROBE: np.array([200.0, 22.0, -1.0]) * sigma}
+
+    def slow_modes(V, k=12, shift=1.0):
+        shifts.append(shift)
+        return probes[shift].astype(complex), X, pos, sigma
+
+    monkeypatch.setattr(solver, "slow_modes", slow_modes)
+    growth, (rate, rows, shape), marginal = solver.growth_rate(np.zeros(3))
+    assert shifts == [1.0, FAST_PROBE] and marginal == 0
+    assert growth == pytest.approx(200.0 * sigma) and rate == pytest.approx(22.0 * sigma)
+    assert np.array_equal(rows, pos) and np.array_equal(shape, X[:, 1])
+    probes[FAST_PROBE] = np.array([1.5, -1.0, -4.0]) * sigma      # within the first probe's reach: not its own
+    assert solver.growth_rate(np.zeros(3))[:2] == (0.0, None)
+    probes[1.0] = np.array([0.3, 0.1, -1.0]) * sigma
+    shifts.clear()
+    growth, (rate, _, shape), _ = solver.growth_rate(np.zeros(3))
+    assert shifts == [1.0] and growth == pytest.approx(0.3 * sigma) and rate == pytest.approx(0.1 * sigma)
+
+
+@pytest.mark.slow
+def test_an_unopened_bundle_is_found_unstable_and_left_for_the_open_cone():
+    """Eight uniformly charged threads at F_l_bar = 3 (N_t = 100, Morley field): the pseudo-time march
+    first converges onto a bundle whose threads never opened (tip spread 0.017 l_t, v_bar 1.970). Its
+    unstable modes grow at 21 to 4000 sigma, beyond the probe about sigma; the second probe finds them and
+    an escape along the slowest ends on the open cone that a 120 s march reaches (v_bar 1.73223 there,
+    docs/results/steady/marches.csv; the other five marches there end within 1.3e-4 of their terminal
+    states, the tolerance is about twice that)."""
+    from pathlib import Path
+
+    Q = 3.0 * 1e-6 * 9.81 / 7.41e3
+    keys = ["threads.count=8", 'charge.distribution="uniform"', f"charge.total={Q!r}", 'time.mode="terminal"',
+            "output.vtk=false", "output.progress=0.0"]
+    path = Path(__file__).parent.parent / "cases" / "paper" / "multi_thread_tip.toml"
+    summary = Simulation(load_case(path, keys), None, echo=False).run()
+    terminal = summary["terminal"]
+    assert terminal["converged"] and terminal["stable"], summary["message"]
+    assert terminal["escapes"] >= 1 and summary["tip_spread"] > 0.3
+    assert summary["v_bar"] == pytest.approx(1.73223, rel=3e-4)
 
 
 def test_the_slow_modes_do_not_depend_on_the_eigensolves_before():

@@ -57,6 +57,7 @@ ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has set
 # rigid translation or the rotation about the vertical, are neutral: the stability check leaves them out.
 NEUTRAL_RATE = 1e-3
 RIGID_SHARE = 0.999
+FAST_PROBE = 1e4  # the stability check's second shift, in sigma (growth_rate)
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
 
@@ -202,7 +203,7 @@ class TerminalSolver:
         """March pseudo-time steps until the network translates rigidly; ``observe(record)`` after each.
 
         A converged state is then checked for stability (:meth:`growth_rate`); an unstable one is
-        left along its unstable mode with dt held below half the mode's time until the motion has
+        left along its slowest unstable mode with dt held below half the mode's time until the motion has
         died down to a tenth of its peak (up to ``terminal.escapes`` times), since backward Euler
         with dt > 2/lambda converges onto a saddle as onto a minimum.
         """
@@ -286,8 +287,9 @@ class TerminalSolver:
                 # Leave the saddle along its unstable mode, following it in (pseudo-)time.
                 res.escapes += 1
                 res.converged = False
+                rate = mode[0]
                 self.perturb(mode)
-                dt, dt_cap, t_release, peak = 0.1 / growth, 0.5 / growth, integ.t + 5.0 / growth, 0.0
+                dt, dt_cap, t_release, peak = 0.1 / rate, 0.5 / rate, integ.t + 5.0 / rate, 0.0
                 r_prev = None
                 continue
             r = max(res.steady_residual, np.finfo(float).tiny)
@@ -303,25 +305,38 @@ class TerminalSolver:
         return res
 
     def growth_rate(self, V: np.ndarray, k: int = 12) -> tuple[float, tuple | None, int]:
-        """Largest growth rate (1/s) among the slow modes of :meth:`slow_modes`, that mode, and how many
-        modes other than the rigid motions are marginal (|Re lambda| <= NEUTRAL_RATE sigma).
+        """Largest growth rate (1/s) among the modes checked, the mode to escape along, and how many modes
+        other than the rigid motions are marginal (|Re lambda| <= NEUTRAL_RATE sigma).
+
+        Two probes of :meth:`slow_modes`: about sigma, where the slow modes are resolved to about
+        1e-8 sigma, and, when that one finds nothing unstable, about FAST_PROBE sigma, which ranks
+        every unstable mode up to 2 FAST_PROBE sigma before any stable one (a probe about s finds
+        the modes nearest s, and a stable mode is further than s from it) and keeps those above
+        2 sigma, beyond the first probe's reach. The escape follows the slowest unstable mode
+        found: steps of half its time let it grow, while backward Euler damps the faster ones
+        (lambda dt > 2), and the cone's opening runs at its pace (:meth:`solve`).
 
         Neutral modes are left out: the rigid translations and the rotation about the vertical
         (lambda = 0), recognised by their shape (:meth:`rigid_share`), since the state is balanced only
         to its steady residual, which moves the rotation's computed lambda off zero (measured: 1.2e-6
         sigma at a residual of 5e-9 F_ref), and marginal modes, by their size: soft rearrangements of the
         tips whose computed lambda changes sign from state to state at 1e-4 sigma, whose growth no
-        escape could follow. Returns (0, None, marginal) when all are stable.
+        escape could follow. Returns (0, None, marginal) when all are stable; the mode is (rate, position
+        rows, shape).
         """
         lam, X, pos, sigma = self.slow_modes(V, k)
         rigid = self.rigid_share(X, pos) >= RIGID_SHARE
         small = np.abs(lam.real) <= NEUTRAL_RATE * sigma
         marginal = int(np.count_nonzero(small & ~rigid))
-        keep = ~small & ~rigid
-        if not keep.any() or lam[keep].real.max() <= 0.0:
-            return 0.0, None, marginal
-        i = np.flatnonzero(keep)[np.argmax(lam[keep].real)]
-        return float(lam[i].real), (pos, np.real(X[:, i])), marginal
+        unstable = ~small & ~rigid & (lam.real > 0.0)
+        if not unstable.any():
+            lam, X, pos, _ = self.slow_modes(V, k, FAST_PROBE)
+            unstable = (lam.real > 2.0 * sigma) & (self.rigid_share(X, pos) < RIGID_SHARE)
+            if not unstable.any():
+                return 0.0, None, marginal
+        rates = np.where(unstable, lam.real, np.inf)
+        slowest = int(np.argmin(rates))
+        return float(lam[unstable].real.max()), (float(rates[slowest]), pos, np.real(X[:, slowest])), marginal
 
     def rigid_share(self, X: np.ndarray, pos: np.ndarray) -> np.ndarray:
         """Share of each mode (column of X, on the free position DOFs ``pos``) that is a rigid motion.
@@ -340,7 +355,7 @@ class TerminalSolver:
         norms = np.linalg.norm(X, axis=0)
         return np.linalg.norm(basis.conj().T @ X, axis=0) / np.where(norms > 0.0, norms, 1.0)
 
-    def slow_modes(self, V: np.ndarray, k: int = 12):
+    def slow_modes(self, V: np.ndarray, k: int = 12, shift: float = 1.0):
         """The k eigenvalues lambda (1/s) of C d(delta)/dt = -K delta nearest sigma = |V|/l_t.
 
         K = -dF/dq and C = -dF/dv (positions only, scaled rows) come from the assembled
@@ -359,7 +374,7 @@ class TerminalSolver:
         v = self.uniform_velocity(V)
         pos = np.flatnonzero(self.scene.position_dof[asm.free])
         n = pos.size
-        sigma = max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
+        sigma = shift * max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
         if n < 4:
             return np.zeros(0), np.zeros((n, 0)), pos, sigma
 
@@ -416,8 +431,8 @@ class TerminalSolver:
         return sigma - 1.0 / theta, X, pos, sigma
 
     def perturb(self, mode) -> None:
-        """Displace the nodes along an unstable mode, the largest node moving 1e-3 l_t."""
-        pos, x = mode
+        """Displace the nodes along an unstable mode (rate, rows, shape), the largest node moving 1e-3 l_t."""
+        _, pos, x = mode
         d = np.zeros(self.scene.ndof)
         d[self.assembler.free[pos]] = x
         nodes = self.scene.positions(d)
