@@ -1,6 +1,6 @@
-"""Time the compiled all-pairs Coulomb kernels: ns per pair, best of five, one core.
+"""Time the compiled all-pairs Coulomb kernels: ns per pair, best of five, on 1 or more threads.
 
-    .venv/bin/python benchmarks/kernels.py [800 3200 10000]
+    .venv/bin/python benchmarks/kernels.py [800 3200 10000] [--threads 1 2] [--csv FILE]
 
 Random positions in a 0.5 m box, uniform charges; the action is applied to a
 random displacement. Prints n, the forces' and the action's ms per call and
@@ -8,10 +8,15 @@ ns per pair (n (n - 1) / 2 pairs); the action both in double and in single preci
 With GOSSAMER_VECTOR_WIDTH=512 in the environment the kernels compile for
 512-bit vectors (gossamer.core.vector_width) and the forces refine the inverse
 distance from single precision's estimate, as the Coulomb term then does.
+With ``--threads`` each size is timed on each thread count (numba.set_num_threads)
+and ``--csv`` appends the rows (benchmarks/results-kernel-threads.csv): the kernels'
+own parallel scaling, which bounds a whole run's on the same machine.
 """
 
 from __future__ import annotations
 
+import argparse
+import csv
 import os
 import sys
 import time
@@ -35,14 +40,23 @@ def best_seconds(function, args, repeats: int, rounds: int = 5) -> float:
 
 
 def main(argv=None) -> int:
+    import numba
+
     from gossamer.core.vector_width import wide_vectors
     from gossamer_plugins.coulomb.direct import all_pairs_action, all_pairs_forces
 
-    sizes = [int(a) for a in (argv if argv is not None else sys.argv[1:])] or [800, 3200, 10000]
+    parser = argparse.ArgumentParser(prog="benchmarks/kernels.py")
+    parser.add_argument("sizes", nargs="*", type=int, default=[800, 3200, 10000])
+    parser.add_argument("--threads", nargs="+", type=int, default=[1], help="thread counts to time on")
+    parser.add_argument("--csv", help="append the rows to this CSV file")
+    args = parser.parse_args(argv)
     rng = np.random.default_rng(0)
     k_e = 8.9875517923e9
-    print(f"{'n':>7} {'forces ms':>10} {'ns/pair':>8} {'action ms':>10} {'ns/pair':>8} {'single ms':>10} {'ns/pair':>8}")
-    for n in sizes:
+    kernels = ("forces", "action", "single")
+    rows = []
+    print(f"{'n':>7} {'threads':>7} {'forces ms':>10} {'ns/pair':>8} {'action ms':>10} {'ns/pair':>8} "
+          f"{'single ms':>10} {'ns/pair':>8}")
+    for n in args.sizes:
         x = [np.ascontiguousarray(c) for c in (0.5 * rng.random((3, n)))]
         d = [np.ascontiguousarray(c) for c in rng.standard_normal((3, n))]
         charge = np.full(n, 2.5e-11)
@@ -53,15 +67,29 @@ def main(argv=None) -> int:
         high = [c.astype(single) for c in x]
         low = [(c - h).astype(single) for c, h in zip(x, high)]
         single_args = (*high, *low, np.ones(n, single), k_e, *[c.astype(single) for c in d], single(1.0))
-        for function, args in ((all_pairs_forces, forces_args), (all_pairs_action, action_args),
-                               (all_pairs_action, single_args)):
-            function(*args)  # compiled (or loaded from the cache) before timing
+        calls = ((all_pairs_forces, forces_args), (all_pairs_action, action_args), (all_pairs_action, single_args))
+        for function, call_args in calls:
+            function(*call_args)  # compiled (or loaded from the cache) before timing
         repeats = max(1, int(1e7 / n ** 2))
         pairs = n * (n - 1) / 2
-        times = [best_seconds(all_pairs_forces, forces_args, repeats),
-                 best_seconds(all_pairs_action, action_args, repeats),
-                 best_seconds(all_pairs_action, single_args, repeats)]
-        print(f"{n:>7}" + "".join(f" {1e3 * t:>10.3f} {1e9 * t / pairs:>8.2f}" for t in times))
+        for threads in args.threads:
+            settled = numba.get_num_threads()
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            try:
+                times = [best_seconds(function, call_args, repeats) for function, call_args in calls]
+            finally:
+                numba.set_num_threads(settled)
+            print(f"{n:>7} {threads:>7}" + "".join(f" {1e3 * t:>10.3f} {1e9 * t / pairs:>8.2f}" for t in times))
+            rows.append({"n": n, "threads": threads, "wide_vectors": wide_vectors(),
+                         **{f"{name}_ms": round(1e3 * t, 4) for name, t in zip(kernels, times)}})
+    if args.csv:
+        path = Path(args.csv)
+        new_file = not path.exists()
+        with path.open("a", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
+            if new_file:
+                writer.writeheader()
+            writer.writerows(rows)
     return 0
 
 

@@ -68,6 +68,21 @@ def test_kernel_timer_prints_one_row_per_size(capsys):
     assert all(float(value) > 0 for r in rows for value in r[1:])
 
 
+def test_kernel_timer_times_each_thread_count_and_appends_its_rows(tmp_path, capsys):
+    import numba
+
+    from benchmarks.kernels import main
+
+    before = numba.get_num_threads()
+    table = tmp_path / "threads.csv"
+    assert main(["50", "--threads", "1", "2", "--csv", str(table)]) == 0
+    assert main(["30", "--csv", str(table)]) == 0
+    rows = list(csv.DictReader(open(table)))
+    assert [(int(r["n"]), int(r["threads"])) for r in rows] == [(50, 1), (50, 2), (30, 1)]
+    assert all(float(r[f"{name}_ms"]) > 0 for r in rows for name in ("forces", "action", "single"))
+    assert numba.get_num_threads() == before      # the process's own thread count is left as it was
+
+
 def test_repeats_keep_the_fastest_run_and_report_the_slowest():
     runs = [{"scene": "S8u", "wall_s": w, "steps": 39} for w in (2.3, 1.5, 1.8)]
     best = fastest_of(runs + [{"scene": "S8u", "status": "timeout after 10 s"}])

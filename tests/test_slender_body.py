@@ -213,7 +213,7 @@ def test_the_stability_check_splits_the_slender_body_action_into_damping_and_sti
     the whole action as stiffness (as for Coulomb) moves them, so the comparison can fail."""
     import scipy.linalg as la
     from gossamer.drivers.simulation import Simulation
-    from gossamer.drivers.terminal import TerminalSolver
+    from gossamer.drivers.terminal import PROBE, TerminalSolver
     from gossamer.core.force_term import StepContext
 
     raw = {"threads": {"count": 2, "nodes": 8, "length": 0.5}, "charge": {"total": 2.5e-9},
@@ -236,18 +236,23 @@ def test_the_stability_check_splits_the_slender_body_action_into_damping_and_sti
         action = np.stack([asm.jacobian_action(q, step, e) for e in np.eye(asm.n_free)], axis=1)
         return J[np.ix_(pos, pos)], action[np.ix_(pos, pos)]
 
-    def nearest(C, K):
+    def moving(C, K):
+        """The eigenvalues of the pencil that are not neutral (the rigid motions), nearest the probe first."""
         every = la.eigvals(-K, C)
-        every = every[np.isfinite(every)]
-        return np.sort_complex(every[np.argsort(-np.abs(1.0 / (sigma - every)))][:lam.size])
+        every = every[np.isfinite(every) & (np.abs(every) > 1e-3 * sigma)]
+        return every[np.argsort(np.abs(PROBE * sigma - every))]
 
     mass = np.diag((asm.inertia_mass / asm.row_scale[asm.free])[pos])
     (J1, a1), (J2, a2) = dense(1.0), dense(0.5)
     C, K = (J2 - 4.0 * mass) - (J1 - mass), 2.0 * (J1 - mass) - (J2 - 4.0 * mass)
-    exact = nearest(C + a2 - a1, K + 2.0 * a1 - a2)
+    found = np.sort_complex(lam[np.abs(lam) > 1e-3 * sigma])
+    # The probe's 12 hold the neutral modes (a degenerate cluster, of which Arnoldi need not find every one)
+    # and then the moving ones nearest it, none skipped.
+    exact = np.sort_complex(moving(C + a2 - a1, K + 2.0 * a1 - a2)[:found.size])
     scale = np.abs(exact).max()
-    np.testing.assert_allclose(np.sort_complex(lam), exact, rtol=0, atol=1e-6 * scale)
-    stiffness_only = nearest(C, K + a1)
+    assert found.size >= 6
+    np.testing.assert_allclose(found, exact, rtol=0, atol=1e-6 * scale)
+    stiffness_only = np.sort_complex(moving(C, K + a1)[:found.size])
     assert np.abs(stiffness_only - exact).max() > 1e-3 * scale
 
 

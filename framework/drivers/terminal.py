@@ -57,7 +57,9 @@ ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has set
 # rigid translation or the rotation about the vertical, are neutral: the stability check leaves them out.
 NEUTRAL_RATE = 1e-3
 RIGID_SHARE = 0.999
-FAST_PROBE = 1e4  # the stability check's second shift, in sigma (growth_rate)
+# The stability check's shift, in sigma = |V|/l_t: every unstable mode up to 2 PROBE sigma lies nearer it than
+# any stable mode (slow_modes).
+PROBE = 100.0
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
 
@@ -305,17 +307,11 @@ class TerminalSolver:
         return res
 
     def growth_rate(self, V: np.ndarray, k: int = 12) -> tuple[float, tuple | None, int]:
-        """Largest growth rate (1/s) among the modes checked, the mode to escape along, and how many modes
-        other than the rigid motions are marginal (|Re lambda| <= NEUTRAL_RATE sigma).
+        """Largest growth rate (1/s) among the modes of :meth:`slow_modes`, the mode to escape along, and how
+        many modes other than the rigid motions are marginal (|Re lambda| <= NEUTRAL_RATE sigma).
 
-        Two probes of :meth:`slow_modes`: about sigma, where the slow modes are resolved to about
-        1e-8 sigma, and, when that one finds nothing unstable, about FAST_PROBE sigma, which ranks
-        every unstable mode up to 2 FAST_PROBE sigma before any stable one (a probe about s finds
-        the modes nearest s, and a stable mode is further than s from it) and keeps those above
-        2 sigma, beyond the first probe's reach. The escape follows the slowest unstable mode
-        found: steps of half its time let it grow, while backward Euler damps the faster ones
-        (lambda dt > 2), and the cone's opening runs at its pace (:meth:`solve`).
-
+        The escape follows the slowest unstable mode: steps of half its time let it grow, while backward
+        Euler damps the faster ones (lambda dt > 2), and the cone's opening runs at its pace (:meth:`solve`).
         Neutral modes are left out: the rigid translations and the rotation about the vertical
         (lambda = 0), recognised by their shape (:meth:`rigid_share`), since the state is balanced only
         to its steady residual, which moves the rotation's computed lambda off zero (measured: 1.2e-6
@@ -330,10 +326,7 @@ class TerminalSolver:
         marginal = int(np.count_nonzero(small & ~rigid))
         unstable = ~small & ~rigid & (lam.real > 0.0)
         if not unstable.any():
-            lam, X, pos, _ = self.slow_modes(V, k, FAST_PROBE)
-            unstable = (lam.real > 2.0 * sigma) & (self.rigid_share(X, pos) < RIGID_SHARE)
-            if not unstable.any():
-                return 0.0, None, marginal
+            return 0.0, None, marginal
         rates = np.where(unstable, lam.real, np.inf)
         slowest = int(np.argmin(rates))
         return float(lam[unstable].real.max()), (float(rates[slowest]), pos, np.real(X[:, slowest])), marginal
@@ -355,16 +348,17 @@ class TerminalSolver:
         norms = np.linalg.norm(X, axis=0)
         return np.linalg.norm(basis.conj().T @ X, axis=0) / np.where(norms > 0.0, norms, 1.0)
 
-    def slow_modes(self, V: np.ndarray, k: int = 12, shift: float = 1.0):
-        """The k eigenvalues lambda (1/s) of C d(delta)/dt = -K delta nearest sigma = |V|/l_t.
+    def slow_modes(self, V: np.ndarray, k: int = 12, shift: float = PROBE):
+        """The k eigenvalues lambda (1/s) of C d(delta)/dt = -K delta nearest s = ``shift`` sigma, sigma = |V|/l_t.
 
         K = -dF/dq and C = -dF/dv (positions only, scaled rows) come from the assembled
         backward-Euler Jacobian J(dt) = M/dt^2 + C/dt + K at dt = 1 and 1/2 s with v = V,
         plus, where a term applies part of its Jacobian matrix-free (Coulomb's far pairs), that
         action, which belongs to K, or, for a term whose action depends on dt (``action_damps``: the
-        slender-body drag), its parts in C and K from the actions at the same two dt. Shift-invert: (K + sigma C)^-1 C x = x / (sigma - lambda),
-        the inverse by LU of the assembled part, or GMRES preconditioned by it (to 1e-8) when
-        there is an action; unstable modes slower than about 2 sigma come first.
+        slender-body drag), its parts in C and K from the actions at the same two dt. Shift-invert:
+        (K + s C)^-1 C x = x / (s - lambda), the inverse by LU of the assembled part, or GMRES
+        preconditioned by it (to 1e-8) when there is an action. A stable mode (Re lambda < 0) lies
+        further than s from s, so the unstable modes up to 2 s come first, then the neutral ones.
         Returns (lambda, eigenvectors, position rows, sigma).
         """
         import scipy.sparse as sp
@@ -374,9 +368,10 @@ class TerminalSolver:
         v = self.uniform_velocity(V)
         pos = np.flatnonzero(self.scene.position_dof[asm.free])
         n = pos.size
-        sigma = shift * max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
+        sigma = max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
         if n < 4:
             return np.zeros(0), np.zeros((n, 0)), pos, sigma
+        s = shift * sigma
 
         def context(dt):
             return StepContext(integ.t, dt, q - dt * v, v)
@@ -388,7 +383,7 @@ class TerminalSolver:
         mass = sp.diags((asm.inertia_mass / asm.row_scale[asm.free])[pos])
         A1, A2 = jacobian(1.0) - mass, jacobian(0.5) - 4.0 * mass
         C, K = (A2 - A1).tocsc(), (2.0 * A1 - A2).tocsc()
-        shifted = (K + sigma * C).tocsc()
+        shifted = (K + s * C).tocsc()
         lu = splu(shifted)
         damping = C
         if asm.matrix_free:
@@ -398,9 +393,9 @@ class TerminalSolver:
                 return asm.jacobian_action(q, context(dt), du)[pos]
 
             if asm.action_damps:
-                # The action A(dt) = C_a/dt + K_a (a drag's): K_a + sigma C_a = (2 - sigma) A(1) + (sigma - 1) A(1/2).
+                # The action A(dt) = C_a/dt + K_a (a drag's): K_a + s C_a = (2 - s) A(1) + (s - 1) A(1/2).
                 def shifted_times(x):
-                    return shifted @ x + (2.0 - sigma) * action(x, 1.0) + (sigma - 1.0) * action(x, 0.5)
+                    return shifted @ x + (2.0 - s) * action(x, 1.0) + (s - 1.0) * action(x, 0.5)
 
                 damping = LinearOperator((n, n), matvec=lambda x: C @ x + action(x, 0.5) - action(x, 1.0),
                                          dtype=float)
@@ -428,7 +423,7 @@ class TerminalSolver:
         start = np.random.default_rng(0).standard_normal(n)
         theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-8 if asm.matrix_free else 1e-10, maxiter=20 * n,
                         v0=start)
-        return sigma - 1.0 / theta, X, pos, sigma
+        return s - 1.0 / theta, X, pos, sigma
 
     def perturb(self, mode) -> None:
         """Displace the nodes along an unstable mode (rate, rows, shape), the largest node moving 1e-3 l_t."""
