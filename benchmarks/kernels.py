@@ -10,7 +10,10 @@ With GOSSAMER_VECTOR_WIDTH=512 in the environment the kernels compile for
 distance from single precision's estimate, as the Coulomb term then does.
 With ``--threads`` each size is timed on each thread count (numba.set_num_threads)
 and ``--csv`` appends the rows (benchmarks/results-kernel-threads.csv): the kernels'
-own parallel scaling, which bounds a whole run's on the same machine.
+own parallel scaling, which bounds a whole run's on the same machine. Beside them,
+``chain_ms`` times a latency-bound scalar recurrence of the same length per thread
+task (no vectors, no memory traffic): where it scales and the kernels do not, the
+threads share the vector units (or the memory bandwidth), not the work.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # B
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
+from numba import njit, prange  # noqa: E402
 
 
 def best_seconds(function, args, repeats: int, rounds: int = 5) -> float:
@@ -37,6 +41,23 @@ def best_seconds(function, args, repeats: int, rounds: int = 5) -> float:
             function(*args)
         best = min(best, (time.perf_counter() - t0) / repeats)
     return best
+
+
+@njit(parallel=True)
+def chain(steps: int, tasks: int):
+    """``tasks`` latency-bound recurrences of ``steps`` steps each, in parallel."""
+    out = np.empty(tasks)
+    for task in prange(tasks):
+        x = 1.0 + task
+        for _ in range(steps):
+            x = x * 0.9999999 + 1e-7   # each step waits on the last: one multiply-add's latency
+        out[task] = x
+    return out
+
+
+def scalar_chain(n: int, tasks: int = 64):
+    """A recurrence of n^2 / 2 steps in all, the pairs of n nodes, in ``tasks`` parallel pieces."""
+    return chain(max(1, n * n // (2 * tasks)), tasks)
 
 
 def main(argv=None) -> int:
@@ -52,10 +73,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     rng = np.random.default_rng(0)
     k_e = 8.9875517923e9
-    kernels = ("forces", "action", "single")
+    kernels = ("forces", "action", "single", "chain")
     rows = []
     print(f"{'n':>7} {'threads':>7} {'forces ms':>10} {'ns/pair':>8} {'action ms':>10} {'ns/pair':>8} "
-          f"{'single ms':>10} {'ns/pair':>8}")
+          f"{'single ms':>10} {'ns/pair':>8} {'chain ms':>10}")
     for n in args.sizes:
         x = [np.ascontiguousarray(c) for c in (0.5 * rng.random((3, n)))]
         d = [np.ascontiguousarray(c) for c in rng.standard_normal((3, n))]
@@ -67,7 +88,8 @@ def main(argv=None) -> int:
         high = [c.astype(single) for c in x]
         low = [(c - h).astype(single) for c, h in zip(x, high)]
         single_args = (*high, *low, np.ones(n, single), k_e, *[c.astype(single) for c in d], single(1.0))
-        calls = ((all_pairs_forces, forces_args), (all_pairs_action, action_args), (all_pairs_action, single_args))
+        calls = ((all_pairs_forces, forces_args), (all_pairs_action, action_args), (all_pairs_action, single_args),
+                 (scalar_chain, (n,)))
         for function, call_args in calls:
             function(*call_args)  # compiled (or loaded from the cache) before timing
         repeats = max(1, int(1e7 / n ** 2))
@@ -79,7 +101,8 @@ def main(argv=None) -> int:
                 times = [best_seconds(function, call_args, repeats) for function, call_args in calls]
             finally:
                 numba.set_num_threads(settled)
-            print(f"{n:>7} {threads:>7}" + "".join(f" {1e3 * t:>10.3f} {1e9 * t / pairs:>8.2f}" for t in times))
+            print(f"{n:>7} {threads:>7}" + "".join(f" {1e3 * t:>10.3f} {1e9 * t / pairs:>8.2f}" for t in times[:3])
+                  + f" {1e3 * times[3]:>10.3f}")
             rows.append({"n": n, "threads": threads, "wide_vectors": wide_vectors(),
                          **{f"{name}_ms": round(1e3 * t, 4) for name, t in zip(kernels, times)}})
     if args.csv:

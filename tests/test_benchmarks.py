@@ -79,7 +79,7 @@ def test_kernel_timer_times_each_thread_count_and_appends_its_rows(tmp_path, cap
     assert main(["30", "--csv", str(table)]) == 0
     rows = list(csv.DictReader(open(table)))
     assert [(int(r["n"]), int(r["threads"])) for r in rows] == [(50, 1), (50, 2), (30, 1)]
-    assert all(float(r[f"{name}_ms"]) > 0 for r in rows for name in ("forces", "action", "single"))
+    assert all(float(r[f"{name}_ms"]) > 0 for r in rows for name in ("forces", "action", "single", "chain"))
     assert numba.get_num_threads() == before      # the process's own thread count is left as it was
 
 

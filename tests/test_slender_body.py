@@ -128,6 +128,39 @@ def test_the_slender_body_jacobian_is_exact(air):
     assert nonlocal_block and all(r.scale > 0 for r in nonlocal_block)   # the action is not trivially zero
 
 
+def test_the_near_pairs_derivative_is_the_derivative_of_their_closed_forms():
+    """kernels.pair_derivatives (forward mode through the half edges' closed forms and the blend) against
+    central differences of the same pairs' velocity (pair_matrices and apply_pairs, the evaluation's path),
+    about a bent 3-thread state with a hub, where pairs lie within inner, in the blend and on both sides
+    of a half edge's foot point. They agree to 8.8e-10 of the largest entry, the differences' rounding
+    (1e-16 / 1e-7); leaving out the blend's derivative moves it to 6e-4."""
+    from gossamer_plugins.slender_body.kernels import apply_pairs, pair_derivatives, pair_matrices
+
+    term = SlenderBodyDrag(build_scene(case_from_dict(term_case())))
+    mob = term.mobility
+    rng = np.random.default_rng(3)
+    edge = mob.outer / 3.0
+    x = term.scene.positions(term.scene.q0) + 0.3 * edge * rng.standard_normal((mob.n, 3))
+    near = mob.near_pairs(x)
+    r = np.linalg.norm(x[near.target] - x[near.source], axis=1)
+    assert near.target.size > 3 * mob.n and np.any((r > mob.inner) & (r < mob.outer)) and np.any(r < mob.inner)
+    F, dx = rng.standard_normal((mob.n, 3)), rng.standard_normal((mob.n, 3))
+
+    def near_velocity(y):
+        W, distance = np.empty_like(near.W), np.empty(near.target.size)
+        pair_matrices(np.ascontiguousarray(y), near.target, near.source, mob.neighbours, mob.share, mob.inner,
+                      mob.outer, W, distance)
+        out = np.zeros((mob.n, 3))
+        apply_pairs(near.start, near.source, W, F, out)
+        return out
+
+    h = 1e-7 * edge
+    numeric = (near_velocity(x + h * dx) - near_velocity(x - h * dx)) / (2.0 * h)
+    analytic = np.zeros((mob.n, 3))
+    pair_derivatives(x, dx, near.start, near.source, mob.neighbours, mob.share, mob.inner, mob.outer, F, analytic)
+    assert np.abs(analytic - numeric).max() <= 1e-8 * np.abs(numeric).max()
+
+
 def test_without_the_nonlocal_part_it_is_rft_and_stokes_drag():
     case = term_case(velocity=[0.05, 0.0, 0.2])
     scene = build_scene(case_from_dict(case))

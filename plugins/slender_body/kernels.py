@@ -13,10 +13,10 @@ distance ``inner``, 0 beyond ``outer`` and a quintic smooth step between, so
 the sum and its derivatives are continuous. A source with no neighbours
 (the spider node) is a point Stokeslet at any distance.
 
-:func:`pair_velocities` is generic in the positions' type: with complex
-positions x + i h dx it returns out + i h (d out/dx) dx to round-off
-(complex-step differentiation), the exact Jacobian action of the near pairs'
-sum at fixed forces; :func:`stokeslet_gradient_sum` is the point sum's.
+:func:`pair_derivatives` is the near pairs' sum differentiated along a
+displacement at fixed forces, forward mode: every quantity of the closed
+forms carries its derivative (the exact Jacobian action, to round-off);
+:func:`stokeslet_gradient_sum` is the point sum's.
 Units: positions in m, forces in N, out in N/m.
 """
 
@@ -27,72 +27,102 @@ from numba import njit, prange
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _half_edge_geometry(xk, xj, xn):
-    """The half edge x_j -> (x_j + x_n)/2 seen from x_k: its unit tangent t, x_k's offset p normal to it,
-    the integrals A0, I1, I2, I3 of 1/r, u/r^3, u^2/r^3, 1/r^3 along it (r^2 = |p|^2 + u^2), its length,
-    and the distance from x_k to it (real)."""
-    e0 = 0.5 * (xn[0] - xj[0])
-    e1 = 0.5 * (xn[1] - xj[1])
-    e2 = 0.5 * (xn[2] - xj[2])
-    length = np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
-    t = (e0 / length, e1 / length, e2 / length)
-    R0, R1, R2 = xk[0] - xj[0], xk[1] - xj[1], xk[2] - xj[2]
-    a = R0 * t[0] + R1 * t[1] + R2 * t[2]
-    p = (R0 - a * t[0], R1 - a * t[1], R2 - a * t[2])
-    b2 = p[0] * p[0] + p[1] * p[1] + p[2] * p[2]
-    u1, u2 = -a, length - a
-    r1 = np.sqrt(b2 + u1 * u1)
-    r2 = np.sqrt(b2 + u2 * u2)
-    # Forms free of cancellation where the half edge lies on one side of x_k's foot point (b may vanish there).
-    if u1.real >= 0.0:
-        A0 = np.log((u2 + r2) / (u1 + r1))
-    elif u2.real <= 0.0:
-        A0 = np.log((r1 - u1) / (r2 - u2))
-    else:
-        A0 = np.log((u2 + r2) * (r1 - u1) / b2)
-    if u1.real * u2.real > 0.0:
-        I3 = (u2 * u2 - u1 * u1) / ((u2 * r1 + u1 * r2) * r1 * r2)
-    else:
-        I3 = (u2 / r2 - u1 / r1) / b2
-    I1 = 1.0 / r1 - 1.0 / r2
-    I2 = A0 - (u2 / r2 - u1 / r1)
-    if u1.real <= 0.0 <= u2.real:
-        d = np.sqrt(b2.real)
-    else:
-        d = min(r1.real, r2.real)
-    return t, p, A0, I1, I2, I3, length, d
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def _half_edge(xk, xj, xn, g_share, Fj, out):
-    """Add the velocity (times 8 pi mu) of the half edge x_j -> (x_j + x_n)/2 carrying g_share F_j, at x_k.
+def _half_edge_geometry(xk, xj, xn, dk, dj, dn):
+    """The half edge x_j -> (x_j + x_n)/2 seen from x_k: its unit tangent t, x_k's offset p normal to it,
+    the integrals A0, I1, I2, I3 of 1/r, u/r^3, u^2/r^3, 1/r^3 along it (r^2 = |p|^2 + u^2), its length,
+    the distance from x_k to it; then the derivatives of the first seven along the displacements dk,
+    dj, dn of the three points (zero displacements: the compiler drops them)."""
+    e = (0.5 * (xn[0] - xj[0]), 0.5 * (xn[1] - xj[1]), 0.5 * (xn[2] - xj[2]))
+    de = (0.5 * (dn[0] - dj[0]), 0.5 * (dn[1] - dj[1]), 0.5 * (dn[2] - dj[2]))
+    length = np.sqrt(_dot(e, e))
+    dlength = _dot(e, de) / length
+    t = (e[0] / length, e[1] / length, e[2] / length)
+    dt = ((de[0] - t[0] * dlength) / length, (de[1] - t[1] * dlength) / length, (de[2] - t[2] * dlength) / length)
+    R = (xk[0] - xj[0], xk[1] - xj[1], xk[2] - xj[2])
+    dR = (dk[0] - dj[0], dk[1] - dj[1], dk[2] - dj[2])
+    a = _dot(R, t)
+    da = _dot(dR, t) + _dot(R, dt)
+    p = (R[0] - a * t[0], R[1] - a * t[1], R[2] - a * t[2])
+    dp = (dR[0] - da * t[0] - a * dt[0], dR[1] - da * t[1] - a * dt[1], dR[2] - da * t[2] - a * dt[2])
+    b2 = _dot(p, p)
+    db2 = 2.0 * _dot(p, dp)
+    u1, u2 = -a, length - a
+    du1, du2 = -da, dlength - da
+    r1 = np.sqrt(b2 + u1 * u1)
+    r2 = np.sqrt(b2 + u2 * u2)
+    dr1 = (0.5 * db2 + u1 * du1) / r1
+    dr2 = (0.5 * db2 + u2 * du2) / r2
+    # Forms free of cancellation where the half edge lies on one side of x_k's foot point (b may vanish there).
+    if u1 >= 0.0:
+        A0 = np.log((u2 + r2) / (u1 + r1))
+        dA0 = (du2 + dr2) / (u2 + r2) - (du1 + dr1) / (u1 + r1)
+    elif u2 <= 0.0:
+        A0 = np.log((r1 - u1) / (r2 - u2))
+        dA0 = (dr1 - du1) / (r1 - u1) - (dr2 - du2) / (r2 - u2)
+    else:
+        A0 = np.log((u2 + r2) * (r1 - u1) / b2)
+        dA0 = (du2 + dr2) / (u2 + r2) + (dr1 - du1) / (r1 - u1) - db2 / b2
+    ends = u2 / r2 - u1 / r1
+    dends = (du2 * r2 - u2 * dr2) / (r2 * r2) - (du1 * r1 - u1 * dr1) / (r1 * r1)
+    if u1 * u2 > 0.0:
+        den = (u2 * r1 + u1 * r2) * r1 * r2
+        dden = ((du2 * r1 + u2 * dr1 + du1 * r2 + u1 * dr2) * r1 * r2
+                + (u2 * r1 + u1 * r2) * (dr1 * r2 + r1 * dr2))
+        I3 = (u2 * u2 - u1 * u1) / den
+        dI3 = (2.0 * (u2 * du2 - u1 * du1) - I3 * dden) / den
+    else:
+        I3 = ends / b2
+        dI3 = (dends - I3 * db2) / b2
+    I1 = 1.0 / r1 - 1.0 / r2
+    dI1 = dr2 / (r2 * r2) - dr1 / (r1 * r1)
+    I2 = A0 - ends
+    dI2 = dA0 - dends
+    if u1 <= 0.0 <= u2:
+        d = np.sqrt(b2)
+    else:
+        d = min(r1, r2)
+    return (t, p, A0, I1, I2, I3, length, d), (dt, dp, dA0, dI1, dI2, dI3, dlength)
 
-    Returns the distance from x_k to the half edge (real).
-    """
-    t, p, A0, I1, I2, I3, length, d = _half_edge_geometry(xk, xj, xn)
+
+@njit(cache=True, inline="always", error_model="numpy")
+def _half_edge(xk, xj, xn, dk, dj, dn, g_share, Fj, out, dout):
+    """Add the velocity (times 8 pi mu) of the half edge x_j -> (x_j + x_n)/2 carrying g_share F_j, at x_k,
+    to out, and its derivative along the displacements dk, dj, dn at fixed F_j to dout."""
+    (t, p, A0, I1, I2, I3, length, _), (dt, dp, dA0, dI1, dI2, dI3, dlength) = _half_edge_geometry(
+        xk, xj, xn, dk, dj, dn)
     s = g_share / length
-    g0, g1, g2 = s * Fj[0], s * Fj[1], s * Fj[2]
-    pg = p[0] * g0 + p[1] * g1 + p[2] * g2
-    tg = t[0] * g0 + t[1] * g1 + t[2] * g2
-    out[0] += A0 * g0 + p[0] * pg * I3 - (p[0] * tg + t[0] * pg) * I1 + t[0] * tg * I2
-    out[1] += A0 * g1 + p[1] * pg * I3 - (p[1] * tg + t[1] * pg) * I1 + t[1] * tg * I2
-    out[2] += A0 * g2 + p[2] * pg * I3 - (p[2] * tg + t[2] * pg) * I1 + t[2] * tg * I2
-    return d
+    ds = -s * dlength / length
+    g = (s * Fj[0], s * Fj[1], s * Fj[2])
+    dg = (ds * Fj[0], ds * Fj[1], ds * Fj[2])
+    pg, tg = _dot(p, g), _dot(t, g)
+    dpg = _dot(dp, g) + _dot(p, dg)
+    dtg = _dot(dt, g) + _dot(t, dg)
+    for i in range(3):
+        out[i] += A0 * g[i] + p[i] * pg * I3 - (p[i] * tg + t[i] * pg) * I1 + t[i] * tg * I2
+        dout[i] += (dA0 * g[i] + A0 * dg[i] + (dp[i] * pg + p[i] * dpg) * I3 + p[i] * pg * dI3
+                    - (dp[i] * tg + p[i] * dtg + dt[i] * pg + t[i] * dpg) * I1 - (p[i] * tg + t[i] * pg) * dI1
+                    + (dt[i] * tg + t[i] * dtg) * I2 + t[i] * tg * dI2)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
 def _blend(r, inner, outer):
-    """1 below inner, 0 beyond outer, the quintic smooth step 1 - (10 s^3 - 15 s^4 + 6 s^5) between."""
-    if r.real <= inner:
-        return 1.0 + 0.0 * r
-    if r.real >= outer:
-        return 0.0 * r
+    """(w, dw/dr): 1 below inner, 0 beyond outer, the quintic smooth step 1 - (10 s^3 - 15 s^4 + 6 s^5) between."""
+    if r <= inner:
+        return 1.0, 0.0
+    if r >= outer:
+        return 0.0, 0.0
     s = (r - inner) / (outer - inner)
-    return 1.0 - s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+    return 1.0 - s * s * s * (10.0 - 15.0 * s + 6.0 * s * s), -30.0 * s * s * (1.0 - s) * (1.0 - s) / (outer - inner)
 
 
+ZERO = (0.0, 0.0, 0.0)
 CHUNK = 1024            # near pairs per parallel task
-NODES_PER_TASK = 32     # targets per parallel task of the near pairs' velocities
+NODES_PER_TASK = 32     # targets per parallel task of the near pairs' derivatives
 FAST = {"fastmath": {"nsz", "arcp", "contract", "reassoc"}, "error_model": "numpy", "cache": True}
 
 
@@ -149,7 +179,7 @@ def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, 
         xj = (x[j, 0], x[j, 1], x[j, 2])
         R = (xk[0] - xj[0], xk[1] - xj[1], xk[2] - xj[2])
         r = np.sqrt(R[0] * R[0] + R[1] * R[1] + R[2] * R[2])
-        w = _blend(r, inner, outer)
+        w, _ = _blend(r, inner, outer)
         inv = 1.0 / r
         inv3 = inv * inv * inv
         for a in range(3):
@@ -160,7 +190,8 @@ def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, 
             m = neighbours[j, side]
             if m < 0:
                 continue
-            t, q, A0, I1, I2, I3, length, d = _half_edge_geometry(xk, xj, (x[m, 0], x[m, 1], x[m, 2]))
+            (t, q, A0, I1, I2, I3, length, d), _ = _half_edge_geometry(xk, xj, (x[m, 0], x[m, 1], x[m, 2]),
+                                                                       ZERO, ZERO, ZERO)
             best = min(best, d)
             c = w * share[j, side] / length
             for a in range(3):
@@ -171,44 +202,48 @@ def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, 
 
 
 @njit(parallel=True, cache=True, error_model="numpy")
-def pair_velocities(x, start, source, neighbours, share, inner, outer, F, out):
-    """out[k] += sum over k's near pairs of w(r) (C - S(r)) F_j, computed afresh (x float or complex).
-
-    The complex-step pass of the Jacobian action: with x + i h dx its
-    imaginary part is h d/dx of the near pairs' velocity at fixed F.
-    """
+def pair_derivatives(x, dx, start, source, neighbours, share, inner, outer, F, out):
+    """out[k] += d/dx (sum over k's near pairs of w(r) (C - S(r)) F_j) dx at fixed F: the near pairs'
+    part of the Jacobian action (N/m per unit of dx, m)."""
     n = start.shape[0] - 1
     for task in prange((n + NODES_PER_TASK - 1) // NODES_PER_TASK):
-        _pair_velocities_range(x, start, source, neighbours, share, inner, outer, F, out, task * NODES_PER_TASK,
-                               min(n, (task + 1) * NODES_PER_TASK))
+        _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, outer, F, out,
+                                task * NODES_PER_TASK, min(n, (task + 1) * NODES_PER_TASK))
 
 
 @njit(cache=True, error_model="numpy")
-def _pair_velocities_range(x, start, source, neighbours, share, inner, outer, F, out, first, stop):
-    """The targets first <= k < stop of :func:`pair_velocities`."""
+def _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, outer, F, out, first, stop):
+    """The targets first <= k < stop of :func:`pair_derivatives`."""
+    cell, dcell, acc = np.zeros(3), np.zeros(3), np.zeros(3)
     for k in range(first, stop):
         xk = (x[k, 0], x[k, 1], x[k, 2])
-        acc = np.zeros(3, dtype=out.dtype)
-        cell = np.zeros(3, dtype=out.dtype)
+        dk = (dx[k, 0], dx[k, 1], dx[k, 2])
+        acc[:] = 0.0
         for p in range(start[k], start[k + 1]):
             j = source[p]
             xj = (x[j, 0], x[j, 1], x[j, 2])
+            dj = (dx[j, 0], dx[j, 1], dx[j, 2])
             Fj = (F[j, 0], F[j, 1], F[j, 2])
-            R0, R1, R2 = xk[0] - xj[0], xk[1] - xj[1], xk[2] - xj[2]
-            r = np.sqrt(R0 * R0 + R1 * R1 + R2 * R2)
-            w = _blend(r, inner, outer)
+            R = (xk[0] - xj[0], xk[1] - xj[1], xk[2] - xj[2])
+            dR = (dk[0] - dj[0], dk[1] - dj[1], dk[2] - dj[2])
+            r = np.sqrt(_dot(R, R))
+            dr = _dot(R, dR) / r
+            w, dw_dr = _blend(r, inner, outer)
             inv = 1.0 / r
-            c3 = (R0 * Fj[0] + R1 * Fj[1] + R2 * Fj[2]) * inv * inv * inv
-            cell[0] = -(inv * Fj[0] + c3 * R0)
-            cell[1] = -(inv * Fj[1] + c3 * R1)
-            cell[2] = -(inv * Fj[2] + c3 * R2)
+            dinv = -dr * inv * inv
+            RF = _dot(R, Fj)
+            c3 = RF * inv * inv * inv
+            dc3 = _dot(dR, Fj) * inv * inv * inv + 3.0 * RF * inv * inv * dinv
+            for i in range(3):
+                cell[i] = -(inv * Fj[i] + c3 * R[i])
+                dcell[i] = -(dinv * Fj[i] + dc3 * R[i] + c3 * dR[i])
             for side in range(2):
                 m = neighbours[j, side]
                 if m >= 0:
-                    _half_edge(xk, xj, (x[m, 0], x[m, 1], x[m, 2]), share[j, side], Fj, cell)
-            acc[0] += w * cell[0]
-            acc[1] += w * cell[1]
-            acc[2] += w * cell[2]
+                    _half_edge(xk, xj, (x[m, 0], x[m, 1], x[m, 2]), dk, dj, (dx[m, 0], dx[m, 1], dx[m, 2]),
+                               share[j, side], Fj, cell, dcell)
+            for i in range(3):
+                acc[i] += w * dcell[i] + dw_dr * dr * cell[i]
         out[k, 0] += acc[0]
         out[k, 1] += acc[1]
         out[k, 2] += acc[2]

@@ -91,22 +91,17 @@ class NearPairs:
             self.closest_node[owner[at]] = self.source[index[at]]
 
     def induced_derivative(self, x, F, dx):
-        """8 pi mu times d(induced velocity)/dx dx at fixed F: the point sum analytically, the near pairs
-        by a complex step of their kernel."""
-        from gossamer_plugins.slender_body.kernels import pair_velocities, stokeslet_gradient_sum
+        """8 pi mu times d(induced velocity)/dx dx at fixed F (kernels: the point sum's, the near pairs')."""
+        from gossamer_plugins.slender_body.kernels import pair_derivatives, stokeslet_gradient_sum
 
         F = np.ascontiguousarray(F, dtype=float)
         out = np.empty((3, x.shape[0]))
         stokeslet_gradient_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(F.T), *np.ascontiguousarray(dx.T),
                                out)
-        out = out.T
-        scale = float(np.abs(dx).max())
-        if scale > 0.0 and self.target.size:
-            h = COMPLEX_STEP / scale
-            near = np.zeros(x.shape, dtype=complex)
-            pair_velocities(np.ascontiguousarray(x + 1j * h * dx), self.start, self.source, self.neighbours,
-                            self.share, self.inner, self.outer, F, near)
-            out = out + near.imag / h
+        out = np.ascontiguousarray(out.T)
+        if self.target.size:
+            pair_derivatives(np.ascontiguousarray(x), np.ascontiguousarray(dx, dtype=float), self.start,
+                             self.source, self.neighbours, self.share, self.inner, self.outer, F, out)
         return out
 
     def induced(self, x, F):
@@ -239,7 +234,7 @@ class Mobility:
         return local + self.near_pairs(x).induced(x, F) / (8.0 * math.pi * self.mu)
 
     def nonlocal_derivative(self, x, t, F, dx):
-        """(dD/dx dx) F (m/s): the self part's through the tangents by a complex step, the pairs' (induced)."""
+        """(dD/dx dx) F (m/s): the self part's through the tangents by a complex step, the pairs' analytic."""
         scale = float(np.abs(dx).max())
         if scale == 0.0:
             return np.zeros_like(F)

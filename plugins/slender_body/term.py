@@ -12,8 +12,8 @@ The first three blocks are the RFT and Stokes drag at the background air
 velocity with their exact COO Jacobian (the preconditioner); the last, per
 node, the rest of the drag, F + R w, whose exact Jacobian is applied
 matrix-free (``jacobian_action``: one GMRES solve with I + R D, and
-(dD/dx dx) F by a complex step of the Stokeslet sum, exact to round-off). ``nonlocal = false`` sets D = 0: the rft_drag and
-stokes_drag terms exactly.
+(dD/dx dx) F analytic, kernels.pair_derivatives and stokeslet_gradient_sum). ``nonlocal = false`` sets D = 0:
+the rft_drag and stokes_drag terms exactly.
 """
 
 from __future__ import annotations
