@@ -216,10 +216,25 @@ def test_terminal_keys_leave_the_id_of_a_marched_case_alone():
     assert terminal.case_id != march.case_id
     assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {"tolerance": 1e-6}}).case_id \
         != terminal.case_id
-    # Where the march starts is left out of a terminal case's id: ids from before the key stay valid.
-    for start in ("rest", "local_drag"):
-        assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {"start": start}}).case_id \
+    # Where the march starts and how many unstable states it may leave are left out of a terminal case's id:
+    # ids from before the keys (or before escapes' default went from 3 to 8) stay valid.
+    for key, value in (("start", "rest"), ("start", "local_drag"), ("escapes", 0), ("escapes", 3)):
+        assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {key: value}}).case_id \
             == terminal.case_id
+    assert terminal["terminal"]["escapes"] == 8
+
+
+def test_the_steady_campaigns_keep_the_ids_of_their_tables():
+    """The lift campaign's cases, planned now, have the ids of its table (run with terminal.escapes = 3)."""
+    from pathlib import Path
+
+    from gossamer.apps.sweep.plan import load_sweep
+    from gossamer.io.results import read_results
+
+    root = Path(__file__).parent.parent
+    plan = load_sweep(root / "cases" / "steady" / "lift.sweep.toml")
+    table = {row["case_id"] for row in read_results(root / "docs" / "results" / "steady" / "lift.results.csv")}
+    assert len(plan.tasks) == 120 and {task.case_id for task in plan.tasks} == table
 
 
 def test_stability_check_sees_the_far_pairs_applied_matrix_free():

@@ -162,7 +162,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "dt_max": Key("float", 1e4, "s", "terminal mode: largest pseudo-time step", positive),
         "stability": Key("bool", True, "-", "terminal mode: check the state's slowest modes for stability and "
                          "leave an unstable state along its unstable mode"),
-        "escapes": Key("int", 3, "-", "terminal mode: unstable states left before the solve stops at one "
+        "escapes": Key("int", 8, "-", "terminal mode: unstable states left before the solve stops at one "
                        "(reported unstable)", at_least(0)),
         "start": Key("str", "auto", "-", "terminal mode: where the pseudo-time march starts. rest: the case's "
                      "start state; local_drag: the terminal state with the local RFT drag (air.hydrodynamics = "
@@ -225,6 +225,9 @@ class Case:
         return dumps_toml(self.data)
 
 
+ID_ESCAPES = 3  # terminal.escapes as case_id hashes it
+
+
 def case_id(data: dict[str, Any]) -> str:
     """Stable 12-hex id from the resolved parameters (order-independent).
 
@@ -241,8 +244,11 @@ def case_id(data: dict[str, Any]) -> str:
         data = {k: v for k, v in data.items() if k != "terminal"}
         if "time" in data:
             data["time"] = {k: v for k, v in data["time"].items() if k != "mode"}
-    elif "start" in data.get("terminal", {}):
-        data = {**data, "terminal": {k: v for k, v in data["terminal"].items() if k != "start"}}
+    elif "terminal" in data:
+        terminal = {k: v for k, v in data["terminal"].items() if k != "start"}
+        if "escapes" in terminal:
+            terminal["escapes"] = ID_ESCAPES
+        data = {**data, "terminal": terminal}
     if data.get("charge", {}).get("distribution") == "uniform":
         data = {**data, "uniform_rule": "voronoi"}  # "uniform" once meant the equal share: new ids for new physics
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), default=str)
