@@ -161,6 +161,35 @@ def test_the_near_pairs_derivative_is_the_derivative_of_their_closed_forms():
     assert np.abs(analytic - numeric).max() <= 1e-8 * np.abs(numeric).max()
 
 
+def test_gmres_relaxes_the_drags_action_as_its_residual_falls_and_ends_where_exact_actions_do(monkeypatch):
+    """Inexact Krylov (NewtonSolver.relaxed_action_rtol): within each GMRES solve the slender-body action is
+    asked for ACTION_SHARE x ksp_rtol first and for up to RELAX_MAX times that as GMRES's residual falls.
+    A march of 0.02 s ends where the same march with every action at the first tolerance does: both are
+    converged Newton solves, 1.7e-12 m apart here; the bound is 1e-11 l_t (5e-12 m)."""
+    import gossamer.solve.newton as newton
+    from gossamer.drivers.simulation import Simulation
+
+    asked = []
+    action = SlenderBodyDrag.jacobian_action
+
+    def recording(self, q, step, dq, rtol=0.0):
+        asked.append(rtol)
+        return action(self, q, step, dq, rtol)
+
+    monkeypatch.setattr(SlenderBodyDrag, "jacobian_action", recording)
+    raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0}}
+    relaxed = Simulation(case_from_dict(raw), None, echo=False)
+    assert relaxed.run()["status"] == "finished"
+    base = relaxed.solver.action_rtol
+    assert min(asked) == base and 10.0 * base < max(asked) <= newton.RELAX_MAX * base
+    monkeypatch.setattr(newton, "RELAX_MAX", 1.0)
+    asked.clear()
+    exact = Simulation(case_from_dict(raw), None, echo=False)
+    assert exact.run()["status"] == "finished" and set(asked) == {base}
+    gap = np.abs(relaxed.integrator.q - exact.integrator.q).max()
+    assert gap <= 1e-11 * L
+
+
 def test_without_the_nonlocal_part_it_is_rft_and_stokes_drag():
     case = term_case(velocity=[0.05, 0.0, 0.2])
     scene = build_scene(case_from_dict(case))

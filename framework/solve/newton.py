@@ -43,6 +43,7 @@ from gossamer.solve.petsc import init_petsc
 
 PREFIX = "gossamer_"
 ACTION_SHARE = 0.1  # the matrix-free action's accepted relative error, as a share of GMRES's rtol
+RELAX_MAX = 1e3  # at most this many times ACTION_SHARE rtol as GMRES's residual falls (relaxed_action_rtol)
 FUSED_LINE_SEARCHES = ("basic", "bt")  # the Jacobian is wanted at the last point the line search evaluates
 ORDERINGS = ("nd", "rcm")  # LU orderings tried on each pattern (see NewtonSolver.cheapest_ordering)
 # The lean LU is substructured from an interface of this many DOFs (gossamer.solve.substructure): below,
@@ -146,6 +147,7 @@ class NewtonSolver:
         self.J = self.coo_matrix(assembler.coo_rows, assembler.coo_cols)
         self.operator = None
         self.action_rtol = 0.0
+        self.krylov_first = self.krylov_last = 0.0
         self.A = self.J
         if assembler.matrix_free:
             # Newton-Krylov: the operator is the COO part plus the terms' matrix-free action,
@@ -291,6 +293,7 @@ class NewtonSolver:
             pc.setPythonContext(SolveContext((lambda r: self.ring.solve(r)) if ring else self.lean_lu.solve))
         if self.operator is not None:
             self.action_rtol = ACTION_SHARE * snes.getKSP().getTolerances()[0]
+            snes.getKSP().setMonitor(self._krylov_monitor)
         return snes, defaults
 
     def cheapest_ordering(self, rows: np.ndarray, cols: np.ndarray, candidates=ORDERINGS) -> str:
@@ -356,6 +359,25 @@ class NewtonSolver:
         elif self.lean_active:
             self.P_lean.setValuesCOO(values.take(self.lean_index), addv=insert)
             self.P_lean.assemble()
+
+    def _krylov_monitor(self, ksp, it, rnorm):
+        """Keep GMRES's first and latest residual norms of the current linear solve (relaxed_action_rtol)."""
+        if it == 0:
+            self.krylov_first = rnorm
+        self.krylov_last = rnorm
+
+    def relaxed_action_rtol(self) -> float:
+        """The matrix-free action's accepted relative error for GMRES's next product: action_rtol times
+        |r_0|/|r_k|, at most RELAX_MAX times.
+
+        GMRES's product k may err by about eps |r_0|/|r_(k-1)| and its residual still reach eps |r_0|
+        (inexact Krylov: Simoncini & Szyld 2003; van den Eshof & Sleijpen 2004): the contribution of
+        product k to the iterate is scaled by about |r_(k-1)|/|r_0|.
+        """
+        first, last = self.krylov_first, self.krylov_last
+        if not (first > 0.0 and last > 0.0):
+            return self.action_rtol
+        return self.action_rtol * min(RELAX_MAX, max(1.0, first / last))
 
     def _converged(self, snes, it, norms):
         Reason = self.PETSc.SNES.ConvergedReason
@@ -494,7 +516,8 @@ class JacobianOperator:
         """y = (COO part's product) x + the matrix-free action on x, at the linearisation point."""
         s = self.solver
         sparse_product(x, y)
-        y.setArray(y.getArray(readonly=True) + action(self.q, s.step, x.getArray(readonly=True), rtol=s.action_rtol))
+        y.setArray(y.getArray(readonly=True) + action(self.q, s.step, x.getArray(readonly=True),
+                                                      rtol=s.relaxed_action_rtol()))
 
 
 def left_newton_basin(it: int, residual: float, previous: float, first: float, factor: float) -> bool:
