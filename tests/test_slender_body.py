@@ -275,7 +275,7 @@ def test_the_stability_check_splits_the_slender_body_action_into_damping_and_sti
     the whole action as stiffness (as for Coulomb) moves them, so the comparison can fail."""
     import scipy.linalg as la
     from gossamer.drivers.simulation import Simulation
-    from gossamer.drivers.terminal import TerminalSolver
+    from gossamer.drivers.terminal import PROBE, TerminalSolver
     from gossamer.core.force_term import StepContext
 
     raw = {"threads": {"count": 2, "nodes": 8, "length": 0.5}, "charge": {"total": 2.5e-9},
@@ -302,7 +302,7 @@ def test_the_stability_check_splits_the_slender_body_action_into_damping_and_sti
         """The eigenvalues of the pencil that are not neutral (the rigid motions), nearest the probe first."""
         every = la.eigvals(-K, C)
         every = every[np.isfinite(every) & (np.abs(every) > 1e-3 * sigma)]
-        return every[np.argsort(np.abs(sigma - every))]
+        return every[np.argsort(np.abs(PROBE * sigma - every))]
 
     mass = np.diag((asm.inertia_mass / asm.row_scale[asm.free])[pos])
     (J1, a1), (J2, a2) = dense(1.0), dense(0.5)

@@ -332,7 +332,7 @@ def test_marginal_modes_are_neutral_and_counted_faster_ones_grow(monkeypatch):
     assert np.all(solver.rigid_share(X, pos) < 0.5)
     for rate, unstable in ((1e-4, False), (2e-3, True)):
         lam = np.array([rate * sigma, -2.0 * sigma], dtype=complex)
-        monkeypatch.setattr(solver, "slow_modes", lambda V, k=12, *probe: (lam, X, pos, sigma))
+        monkeypatch.setattr(solver, "slow_modes", lambda V, k=12: (lam, X, pos, sigma))
         growth, mode, marginal = solver.growth_rate(np.zeros(3))
         assert (growth > 0.0) == unstable and (mode is not None) == unstable
         assert marginal == (0 if unstable else 1)
@@ -352,48 +352,20 @@ def test_the_escape_follows_the_slowest_unstable_mode_and_the_fastest_is_reporte
     X = np.random.default_rng(2).standard_normal((pos.size, 3))
     sigma = 0.5
     lam = np.array([200.0, 22.0, -1.0], dtype=complex) * sigma
-    monkeypatch.setattr(solver, "slow_modes", lambda V, k=12, *probe: (lam, X, pos, sigma))
+    monkeypatch.setattr(solver, "slow_modes", lambda V, k=12: (lam, X, pos, sigma))
     growth, (rate, rows, shape), marginal = solver.growth_rate(np.zeros(3))
     assert growth == pytest.approx(200.0 * sigma) and rate == pytest.approx(22.0 * sigma) and marginal == 0
     assert np.array_equal(rows, pos) and np.array_equal(shape, X[:, 1])
 
 
-def test_the_second_probe_finds_the_fast_unstable_modes_the_first_cannot_see(monkeypatch):
-    """growth_rate on given modes: the probe about sigma sees only damped modes, the one about FAST_PROBE sigma
-    (to FAST_TOL) modes growing at 200 and 22 sigma: the growth rate is the faster, the escape follows the
-    slower. A mode of the second probe within the first's reach (below 2 sigma) is left to the first."""
-    from gossamer.drivers.terminal import FAST_PROBE, FAST_TOL, TerminalSolver
-
-    sim = Simulation(case_from_dict(raw_case({"model": "uniform", "E0": 7.41e3}, count=3, nodes=6)), None,
-                     echo=False)
-    solver = TerminalSolver(sim)
-    pos = np.flatnonzero(sim.scene.position_dof[sim.assembler.free])
-    X = np.random.default_rng(2).standard_normal((pos.size, 3))
-    sigma, asked = 0.5, []
-    probes = {(1.0, None): np.array([-1.0, -2.0, -3.0]) * sigma,
-              (FAST_PROBE, FAST_TOL): np.array([200.0, 22.0, -1.0]) * sigma}
-
-    def slow_modes(V, k=12, shift=1.0, tol=None):
-        asked.append((shift, tol))
-        return probes[shift, tol].astype(complex), X, pos, sigma
-
-    monkeypatch.setattr(solver, "slow_modes", slow_modes)
-    growth, (rate, rows, shape), marginal = solver.growth_rate(np.zeros(3))
-    assert asked == [(1.0, None), (FAST_PROBE, FAST_TOL)] and marginal == 0
-    assert growth == pytest.approx(200.0 * sigma) and rate == pytest.approx(22.0 * sigma)
-    assert np.array_equal(rows, pos) and np.array_equal(shape, X[:, 1])
-    probes[FAST_PROBE, FAST_TOL] = np.array([1.5, -1.0, -4.0]) * sigma
-    assert solver.growth_rate(np.zeros(3))[:2] == (0.0, None)
-
-
 def test_a_probe_finds_the_unstable_modes_before_the_stable_ones_up_to_twice_its_shift():
     """Shift-invert about s ranks every unstable mode up to 2 s before any stable one: on a pencil with the
     modes -3, -1, -0.5 (damped), 0 (neutral) and 22, 150 sigma (unstable), k = 3 about sigma sees -0.5, 0
-    and -1 only; about FAST_PROBE sigma it sees 150, 22 and 0."""
+    and -1 only; about PROBE sigma, the check's shift, it sees 150, 22 and 0."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import LinearOperator, eigs, splu
 
-    from gossamer.drivers.terminal import FAST_PROBE
+    from gossamer.drivers.terminal import PROBE
 
     sigma = 0.5
     lam = np.array([-3.0, -1.0, -0.5, 0.0, 22.0, 150.0]) * sigma
@@ -408,15 +380,15 @@ def test_a_probe_finds_the_unstable_modes_before_the_stable_ones_up_to_twice_its
         return np.sort((s - 1.0 / theta).real / sigma)
 
     np.testing.assert_allclose(probe(1.0), [-1.0, -0.5, 0.0], atol=1e-8)
-    np.testing.assert_allclose(probe(FAST_PROBE), [0.0, 22.0, 150.0], atol=1e-8)
+    np.testing.assert_allclose(probe(PROBE), [0.0, 22.0, 150.0], atol=1e-8)
 
 
 @pytest.mark.slow
 def test_an_unopened_bundle_is_found_unstable_and_left_for_the_open_cone():
     """Eight uniformly charged threads at F_l_bar = 3 (N_t = 100, Morley field): the pseudo-time march
     first converges onto a bundle whose threads never opened (tip spread 0.017 l_t, v_bar 1.970). Its
-    unstable modes grow at 21 to 4000 sigma; the probe about sigma sees none of them, the one about
-    FAST_PROBE sigma does, and escapes along the slowest end on the open cone that a 120 s march reaches (v_bar 1.73223 there,
+    unstable modes grow at 21 to 4000 sigma; a probe about sigma sees none of them, the check's about
+    PROBE sigma does, and escapes along the slowest end on the open cone that a 120 s march reaches (v_bar 1.73223 there,
     docs/results/steady/marches.csv; the other five marches there end within 1.3e-4 of their terminal
     states, the tolerance is about twice that)."""
     from pathlib import Path

@@ -57,10 +57,9 @@ ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has set
 # rigid translation or the rotation about the vertical, are neutral: the stability check leaves them out.
 NEUTRAL_RATE = 1e-3
 RIGID_SHARE = 0.999
-# The stability check's second shift, in sigma = |V|/l_t (every unstable mode up to 2 FAST_PROBE sigma lies nearer
-# it than any stable mode), and its Arnoldi tolerance (growth_rate).
-FAST_PROBE = 100.0
-FAST_TOL = 1e-3
+# The stability check's shift, in sigma = |V|/l_t: every unstable mode up to 2 PROBE sigma lies nearer it than
+# any stable mode (slow_modes).
+PROBE = 100.0
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
 
@@ -308,18 +307,11 @@ class TerminalSolver:
         return res
 
     def growth_rate(self, V: np.ndarray, k: int = 12) -> tuple[float, tuple | None, int]:
-        """Largest growth rate (1/s) among the modes checked, the mode to escape along, and how many modes
-        other than the rigid motions are marginal (|Re lambda| <= NEUTRAL_RATE sigma).
+        """Largest growth rate (1/s) among the modes of :meth:`slow_modes`, the mode to escape along, and how
+        many modes other than the rigid motions are marginal (|Re lambda| <= NEUTRAL_RATE sigma).
 
-        Two probes of :meth:`slow_modes`. About sigma = |V|/l_t, the slow modes to about 1e-8 sigma: an
-        unstable mode faster than about 2 sigma lies further from sigma than the damped ones and may be
-        missed. So where that probe finds nothing unstable, a second one about FAST_PROBE sigma, where
-        every unstable mode up to 2 FAST_PROBE sigma comes before any stable one, keeps those above
-        2 sigma; to FAST_TOL only (lambda to about 0.1 sigma), since the slow modes crowd there in
-        1/(s - lambda) and would take Arnoldi long to tell apart. The escape follows the slowest
-        unstable mode found: steps of half its time let it grow while backward Euler damps the faster
-        ones (lambda dt > 2), and the cone's opening runs at its pace (:meth:`solve`).
-
+        The escape follows the slowest unstable mode: steps of half its time let it grow, while backward
+        Euler damps the faster ones (lambda dt > 2), and the cone's opening runs at its pace (:meth:`solve`).
         Neutral modes are left out: the rigid translations and the rotation about the vertical
         (lambda = 0), recognised by their shape (:meth:`rigid_share`), since the state is balanced only
         to its steady residual, which moves the rotation's computed lambda off zero (measured: 1.2e-6
@@ -334,10 +326,7 @@ class TerminalSolver:
         marginal = int(np.count_nonzero(small & ~rigid))
         unstable = ~small & ~rigid & (lam.real > 0.0)
         if not unstable.any():
-            lam, X, pos, _ = self.slow_modes(V, k, FAST_PROBE, FAST_TOL)
-            unstable = (lam.real > 2.0 * sigma) & (self.rigid_share(X, pos) < RIGID_SHARE)
-            if not unstable.any():
-                return 0.0, None, marginal
+            return 0.0, None, marginal
         rates = np.where(unstable, lam.real, np.inf)
         slowest = int(np.argmin(rates))
         return float(lam[unstable].real.max()), (float(rates[slowest]), pos, np.real(X[:, slowest])), marginal
@@ -359,9 +348,8 @@ class TerminalSolver:
         norms = np.linalg.norm(X, axis=0)
         return np.linalg.norm(basis.conj().T @ X, axis=0) / np.where(norms > 0.0, norms, 1.0)
 
-    def slow_modes(self, V: np.ndarray, k: int = 12, shift: float = 1.0, tol: float | None = None):
-        """The k eigenvalues lambda (1/s) of C d(delta)/dt = -K delta nearest s = ``shift`` sigma, sigma = |V|/l_t,
-        to Arnoldi's ``tol`` (default 1e-8 with a matrix-free action, else 1e-10).
+    def slow_modes(self, V: np.ndarray, k: int = 12, shift: float = PROBE):
+        """The k eigenvalues lambda (1/s) of C d(delta)/dt = -K delta nearest s = ``shift`` sigma, sigma = |V|/l_t.
 
         K = -dF/dq and C = -dF/dv (positions only, scaled rows) come from the assembled
         backward-Euler Jacobian J(dt) = M/dt^2 + C/dt + K at dt = 1 and 1/2 s with v = V,
@@ -433,8 +421,7 @@ class TerminalSolver:
         # A fixed start vector: ARPACK's own random one follows the process's earlier calls, so that which of
         # two degenerate unstable modes is left (and the state the solve ends on) depended on the cases before.
         start = np.random.default_rng(0).standard_normal(n)
-        tol = tol if tol is not None else (1e-8 if asm.matrix_free else 1e-10)
-        theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=tol, maxiter=20 * n,
+        theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-8 if asm.matrix_free else 1e-10, maxiter=20 * n,
                         v0=start)
         return s - 1.0 / theta, X, pos, sigma
 
