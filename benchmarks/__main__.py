@@ -191,9 +191,12 @@ def fastest_of(runs: list[dict]) -> dict:
     return best
 
 
-def write_csv(path: Path, rows: list[dict]) -> None:
-    """Append rows; a file written before a column was added is rewritten with the new header."""
-    fields = COLUMNS + ["wall_total_s"]
+def write_csv(path: Path, rows: list[dict], fields: list[str] | None = None) -> None:
+    """Append rows; a file written before a column was added is rewritten with the new header.
+
+    ``fields``: the columns (default: the scenes' table).
+    """
+    fields = fields or COLUMNS + ["wall_total_s"]
     old = []
     if path.exists():
         with open(path, newline="") as f:

@@ -19,7 +19,6 @@ threads share the vector units (or the memory bandwidth), not the work.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import sys
 import time
@@ -106,13 +105,9 @@ def main(argv=None) -> int:
             rows.append({"n": n, "threads": threads, "wide_vectors": wide_vectors(),
                          **{f"{name}_ms": round(1e3 * t, 4) for name, t in zip(kernels, times)}})
     if args.csv:
-        path = Path(args.csv)
-        new_file = not path.exists()
-        with path.open("a", newline="") as handle:
-            writer = csv.DictWriter(handle, fieldnames=list(rows[0]))
-            if new_file:
-                writer.writeheader()
-            writer.writerows(rows)
+        from benchmarks.__main__ import write_csv
+
+        write_csv(Path(args.csv), rows, list(rows[0]))
     return 0
 
 
