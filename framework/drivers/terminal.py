@@ -49,6 +49,7 @@ import numpy as np
 
 from gossamer.core.errors import CaseError, PluginError, RunFailure
 from gossamer.core.force_term import StepContext
+from gossamer.solve.newton import relaxed_rtol
 
 ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
 # (or a tenth of the largest mismatch since it left: the unstable motion is over)
@@ -60,6 +61,8 @@ RIGID_SHARE = 0.999
 # The stability check's shift, in sigma = |V|/l_t: every unstable mode up to 2 PROBE sigma lies nearer it than
 # any stable mode (slow_modes).
 PROBE = 100.0
+# The relative error the stability check's GMRES (to 1e-8) accepts of a matrix-free Jacobian action.
+ACTION_RTOL = 1e-10
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
 
@@ -355,7 +358,8 @@ class TerminalSolver:
         backward-Euler Jacobian J(dt) = M/dt^2 + C/dt + K at dt = 1 and 1/2 s with v = V,
         plus, where a term applies part of its Jacobian matrix-free (Coulomb's far pairs), that
         action, which belongs to K, or, for a term whose action depends on dt (``action_damps``: the
-        slender-body drag), its parts in C and K from the actions at the same two dt. Shift-invert:
+        slender-body drag), K_a + s C_a as the action at dt = 1/s and C_a from the actions at 1/s and
+        1/(2 s) (the action is affine in 1/dt at fixed v). Shift-invert:
         (K + s C)^-1 C x = x / (s - lambda), the inverse by LU of the assembled part, or GMRES
         preconditioned by it (to 1e-8) when there is an action. A stable mode (Re lambda < 0) lies
         further than s from s, so the unstable modes up to 2 s come first, then the neutral ones.
@@ -387,18 +391,22 @@ class TerminalSolver:
         lu = splu(shifted)
         damping = C
         if asm.matrix_free:
+            progress = [1.0]   # |r_0|/|r_k| of the running GMRES solve (inexact Krylov: newton.relaxed_rtol)
+
             def action(x, dt):
                 du = np.zeros(asm.n_free)
                 du[pos] = x
-                return asm.jacobian_action(q, context(dt), du)[pos]
+                return asm.jacobian_action(q, context(dt), du, rtol=relaxed_rtol(ACTION_RTOL, progress[0]))[pos]
 
             if asm.action_damps:
-                # The action A(dt) = C_a/dt + K_a (a drag's): K_a + s C_a = (2 - s) A(1) + (s - 1) A(1/2).
+                # The action A(dt) = C_a/dt + K_a (a drag's): K_a + s C_a = A(1/s), s C_a = A(1/(2s)) - A(1/s).
                 def shifted_times(x):
-                    return shifted @ x + (2.0 - s) * action(x, 1.0) + (s - 1.0) * action(x, 0.5)
+                    return shifted @ x + action(x, 1.0 / s)
 
-                damping = LinearOperator((n, n), matvec=lambda x: C @ x + action(x, 0.5) - action(x, 1.0),
-                                         dtype=float)
+                def damping_times(x):
+                    return C @ x + (action(x, 0.5 / s) - action(x, 1.0 / s)) / s
+
+                damping = LinearOperator((n, n), matvec=damping_times, dtype=float)
             else:
                 def shifted_times(x):
                     return shifted @ x + action(x, 1.0)
@@ -408,9 +416,15 @@ class TerminalSolver:
 
             # Below 1e-8 the action's round-off, amplified by the near-neutral modes, stalls GMRES.
             def inverse(b):
-                y, info = gmres(full, b, rtol=1e-8, atol=0.0, restart=100, maxiter=20, M=preconditioner)
+                progress[0] = 1.0
+                y, info = gmres(full, b, rtol=1e-8, atol=0.0, restart=100, maxiter=20, M=preconditioner,
+                                callback=lambda r: progress.__setitem__(0, 1.0 / max(r, 1e-300)),
+                                callback_type="pr_norm")
+                progress[0] = 1.0
+                if info == 0:
+                    return y
                 miss = np.linalg.norm(b - full @ y) / max(np.linalg.norm(b), np.finfo(float).tiny)
-                if info != 0 and miss > 1e-6:
+                if miss > 1e-6:
                     raise RunFailure(f"stability check: GMRES on the shifted Jacobian reached only {miss:.2g} "
                                      f"(relative) in 2000 iterations. Fix: set terminal.stability = false, or "
                                      f"[plugins.coulomb] jacobian = \"exact\" for this size")

@@ -377,7 +377,7 @@ class NewtonSolver:
         first, last = self.krylov_first, self.krylov_last
         if not (first > 0.0 and last > 0.0):
             return self.action_rtol
-        return self.action_rtol * min(RELAX_MAX, max(1.0, first / last))
+        return relaxed_rtol(self.action_rtol, first / last)
 
     def _converged(self, snes, it, norms):
         Reason = self.PETSc.SNES.ConvergedReason
@@ -518,6 +518,13 @@ class JacobianOperator:
         sparse_product(x, y)
         y.setArray(y.getArray(readonly=True) + action(self.q, s.step, x.getArray(readonly=True),
                                                       rtol=s.relaxed_action_rtol()))
+
+
+def relaxed_rtol(rtol: float, progress: float) -> float:
+    """The relative error a Krylov solve accepts of its next product: rtol times progress = |r_0|/|r_(k-1)|,
+    at least 1 and at most RELAX_MAX times (inexact Krylov: Simoncini & Szyld 2003; van den Eshof & Sleijpen
+    2004)."""
+    return rtol * min(RELAX_MAX, max(1.0, progress))
 
 
 def left_newton_basin(it: int, residual: float, previous: float, first: float, factor: float) -> bool:
