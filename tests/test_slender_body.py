@@ -367,3 +367,32 @@ def test_a_local_drag_start_that_does_not_converge_leaves_the_start_state_and_sa
     summary = sim.run()
     assert summary["status"] == "failed" and summary["terminal"]["start_converged"] is False
     assert any("the local-drag solve did not converge" in line for line in said)
+
+
+def test_the_near_field_lu_is_factored_once_per_state(monkeypatch):
+    """A solve that needs more than LU_FRESH_ITERATIONS on an LU factored at its own state keeps it (there
+    is nothing fresher to factor); at a new state the stale LU is replaced. With every solve over the
+    limit (limit 0), two solves at one state factor once, a solve at a moved state once more, and the
+    drags equal those of a mobility that factors afresh for every solve."""
+    import gossamer_plugins.slender_body.mobility as mob
+
+    monkeypatch.setattr(mob, "LU_FRESH_ITERATIONS", 0)
+    mobility, x, n = filaments(100, 0.001)
+    factored = []
+    original = mob.Mobility.near_operator
+    monkeypatch.setattr(mob.Mobility, "near_operator",
+                        lambda self, *a: factored.append(1) or original(self, *a))
+    w = np.zeros_like(x)
+    w[:, 2] = 1.0
+    first = mobility.drag(x, w)[0]
+    again = mobility.drag(x, w + 0.1)[0]
+    assert len(factored) == 1
+    moved = x.copy()
+    moved[n:, 0] += 1e-4
+    shifted = mobility.drag(moved, w)[0]
+    assert len(factored) == 2
+    alone, _, _ = filaments(100, 0.001)
+    np.testing.assert_allclose(first, alone.drag(x, w)[0], rtol=0, atol=1e-10 * np.abs(first).max())
+    np.testing.assert_allclose(again, alone.drag(x, w + 0.1)[0], rtol=0, atol=1e-10 * np.abs(again).max())
+    alone.preconditioner = None
+    np.testing.assert_allclose(shifted, alone.drag(moved, w)[0], rtol=0, atol=1e-10 * np.abs(shifted).max())
