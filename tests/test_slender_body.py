@@ -165,9 +165,13 @@ def test_gmres_relaxes_the_drags_action_as_its_residual_falls_and_ends_where_exa
     """Inexact Krylov (NewtonSolver.relaxed_action_rtol): within each GMRES solve the slender-body action is
     asked for ACTION_SHARE x ksp_rtol first and for up to RELAX_MAX times that as GMRES's residual falls.
     A march of 0.02 s ends where the same march with every action at the first tolerance does: both are
-    converged Newton solves, 1.7e-12 m apart here; the bound is 1e-11 l_t (5e-12 m)."""
+    converged Newton solves, 1.7e-12 m apart here; the bound is 1e-11 l_t (5e-12 m). The point Stokeslets
+    stay in double precision here (test_single_precision_actions_end_where_double_precision_ones_do)."""
     import gossamer.solve.newton as newton
+    import gossamer_plugins.slender_body.mobility as mob
     from gossamer.drivers.simulation import Simulation
+
+    monkeypatch.setattr(mob, "SINGLE_RTOL", np.inf)
 
     asked = []
     action = SlenderBodyDrag.jacobian_action
@@ -396,3 +400,92 @@ def test_the_near_field_lu_is_factored_once_per_state(monkeypatch):
     np.testing.assert_allclose(again, alone.drag(x, w + 0.1)[0], rtol=0, atol=1e-10 * np.abs(again).max())
     alone.preconditioner = None
     np.testing.assert_allclose(shifted, alone.drag(moved, w)[0], rtol=0, atol=1e-10 * np.abs(shifted).max())
+
+
+def bundle(threads: int = 8, nodes: int = 100, spread: float = 1e-4, origin=(100.0, 50.0, 3000.0)):
+    """Positions (n, 3) of straight threads `spread` m from their axis, far from the origin, and forces (N)."""
+    s = np.linspace(L / nodes, L, nodes)
+    angles = 2.0 * np.pi * np.arange(threads) / threads
+    x = np.concatenate([np.stack([spread * np.cos(a) + 0.0 * s, spread * np.sin(a) + 0.0 * s, s], axis=1)
+                        for a in angles]) + np.asarray(origin)
+    return x, np.random.default_rng(1).standard_normal(x.shape) * 1e-9
+
+
+def test_the_single_precision_stokeslet_sum_errs_by_round_off_of_the_pairs_not_of_the_positions():
+    """Threads 100 um apart 3 km from the origin: the float32 sum on high and low parts about the centre
+    against the double one, within 1e-6 of the largest (measured 1.5e-7); on plain float32 positions the
+    same sum errs by far more, so the parts are what keeps it accurate. The same on one and two threads."""
+    import numba
+    from gossamer_plugins.coulomb.direct import high_low
+    from gossamer_plugins.slender_body.kernels import stokeslet_sum, stokeslet_sum_single
+
+    x, F = bundle()
+    n = x.shape[0]
+    exact = np.empty((3, n))
+    stokeslet_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(F.T), exact)
+    f_max = np.abs(F).max()
+    forces = np.ascontiguousarray((F / f_max).T, dtype=np.float32)
+
+    def single(high, low, span, threads):
+        out = np.empty((3, n))
+        before = numba.get_num_threads()
+        try:
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            stokeslet_sum_single(*high, *low, *forces, out)
+        finally:
+            numba.set_num_threads(before)
+        return out * f_max / span
+
+    high, low, span = high_low(x, np.float32)
+    one = single(high, low, span, 1)
+    error = np.abs(one - exact).max() / np.abs(exact).max()
+    assert error < 1e-6
+    assert np.array_equal(one, single(high, low, span, 2))
+    plain = np.ascontiguousarray(x.T, dtype=np.float32)
+    assert np.abs(single(plain, np.zeros_like(plain), 1.0, 1) - exact).max() / np.abs(exact).max() > 100 * error
+
+
+def test_a_solve_that_accepts_1e_6_or_more_runs_in_single_precision_and_meets_its_tolerance(monkeypatch):
+    """Mobility.solve at rtol 1e-6 sums the point Stokeslets in single precision (and only then), and its
+    drags meet that tolerance in the double-precision system: |(I + R D) z - b| <= 2e-6 |b| (GMRES's 1e-6
+    plus single precision's 2e-7; measured 1.2e-6 of the largest drag against the solve to 1e-13)."""
+    import gossamer_plugins.slender_body.mobility as mob
+
+    mobility, x, n = filaments(100, 0.001)
+    w = np.zeros_like(x)
+    w[:, 0] = 1.0
+    t = mobility.tangents(x)
+    R = mobility.resistance(t)
+    b = -mob.apply_blocks(R, w)
+    precise = mobility.solve(x, t, R, b, rtol=1e-13)
+    kinds = []
+    original = mob.NearPairs.induced
+    monkeypatch.setattr(mob.NearPairs, "induced", lambda self, x, F, single=False: kinds.append(single) or
+                        original(self, x, F, single))
+    loose = mobility.solve(x, t, R, b, rtol=mob.SINGLE_RTOL)
+    assert kinds and all(kinds)
+    kinds.clear()
+    mobility.solve(x, t, R, b, rtol=0.5 * mob.SINGLE_RTOL)
+    assert kinds and not any(kinds)
+    residual = loose + mob.apply_blocks(R, mobility.nonlocal_velocity(x, t, loose)) - b
+    assert np.linalg.norm(residual) <= 2.0 * mob.SINGLE_RTOL * np.linalg.norm(b)
+    assert np.abs(loose - precise).max() <= 2.0 * mob.SINGLE_RTOL * np.abs(precise).max()
+
+
+def test_single_precision_actions_end_where_double_precision_ones_do(monkeypatch):
+    """The march of test_gmres_relaxes_... with the actions' point Stokeslets in single precision (Newton's
+    GMRES asks for 1e-5 and more) against double precision: the same Newton iterations, and both converged
+    Newton solves 3.5e-11 m apart here; the bound is 1e-10 l_t (5e-11 m)."""
+    import gossamer_plugins.slender_body.mobility as mob
+    from gossamer.drivers.simulation import Simulation
+
+    raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0}}
+    single = Simulation(case_from_dict(raw), None, echo=False)
+    assert single.solver.action_rtol >= mob.SINGLE_RTOL
+    first = single.run()
+    monkeypatch.setattr(mob, "SINGLE_RTOL", np.inf)
+    double = Simulation(case_from_dict(raw), None, echo=False)
+    second = double.run()
+    assert first["status"] == second["status"] == "finished"
+    assert first["newton_iterations"] == second["newton_iterations"]
+    assert np.abs(single.integrator.q - double.integrator.q).max() <= 1e-10 * L

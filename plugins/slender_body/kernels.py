@@ -155,6 +155,50 @@ def stokeslet_sum(px, py, pz, fx, fy, fz, out):
         out[2, k] = a2
 
 
+# Partners per single-precision partial sum of stokeslet_sum_single (then added in double precision).
+PARTIAL = 256
+
+
+@njit(parallel=True, **FAST)
+def stokeslet_sum_single(hx, hy, hz, lx, ly, lz, fx, fy, fz, out):
+    """:func:`stokeslet_sum` in single precision, about 2x faster: out (3, n) float64, in the units below.
+
+    Positions as float32 high and low parts about their centre in units of their span
+    (``coulomb.direct.high_low``), so a pair's r = (h_k - h_j) + (l_k - l_j) errs by eps |r|, not eps |x|;
+    forces float32 in units of their largest. out times F_max/span is the sum in N/m. Each row adds its
+    pairs in float32 over PARTIAL partners at a time, and those partial sums in float64. Every row is
+    summed by one thread in a fixed order: the same for any thread count.
+    """
+    n = hx.shape[0]
+    zero, one = np.float32(0.0), np.float32(1.0)
+    for k in prange(n):
+        xk, yk, zk, xl, yl, zl = hx[k], hy[k], hz[k], lx[k], ly[k], lz[k]
+        a0 = a1 = a2 = 0.0
+        for first in range(0, n, PARTIAL):
+            stop = min(first + PARTIAL, n)
+            # As slices, indexed from 0: the compiler then vectorises the loop.
+            jx, jy, jz, jxl, jyl, jzl = hx[first:stop], hy[first:stop], hz[first:stop], lx[first:stop], \
+                ly[first:stop], lz[first:stop]
+            gx, gy, gz = fx[first:stop], fy[first:stop], fz[first:stop]
+            own = k - first
+            b0 = b1 = b2 = zero
+            for j in range(stop - first):
+                rx = (xk - jx[j]) + (xl - jxl[j])
+                ry = (yk - jy[j]) + (yl - jyl[j])
+                rz = (zk - jz[j]) + (zl - jzl[j])
+                inv = one / np.sqrt(rx * rx + ry * ry + rz * rz) if j != own else zero
+                c3 = (rx * gx[j] + ry * gy[j] + rz * gz[j]) * inv * inv * inv
+                b0 += inv * gx[j] + c3 * rx
+                b1 += inv * gy[j] + c3 * ry
+                b2 += inv * gz[j] + c3 * rz
+            a0 += b0
+            a1 += b1
+            a2 += b2
+        out[0, k] = a0
+        out[1, k] = a1
+        out[2, k] = a2
+
+
 @njit(parallel=True, cache=True, error_model="numpy")
 def pair_matrices(x, target, source, neighbours, share, inner, outer, W, closest):
     """W[p] = w(r) (C - S(r)) of each near pair p (target k, source j, r = |x_k - x_j|), 3 x 3 (module docstring).

@@ -46,6 +46,8 @@ INNER_RESTART = 60
 # A solve that needs more GMRES iterations than this on a reused near-field LU factors a fresh one.
 LU_FRESH_ITERATIONS = 12
 INNER_RESTARTS = 3   # GMRES cycles of INNER_RESTART iterations at most (past them it stagnates at round-off)
+# Solves that accept this relative error or more sum the point Stokeslets in single precision (2e-7 of the sum).
+SINGLE_RTOL = 1e-6
 
 
 class NearPairs:
@@ -64,6 +66,7 @@ class NearPairs:
 
         n = x.shape[0]
         self.neighbours, self.share, self.inner, self.outer = neighbours, share, inner, outer
+        self.high_low = None   # x as float32 high and low parts (coulomb.direct.high_low), on first use
         pairs = cKDTree(x).query_pairs(outer, output_type="ndarray")
         target = np.concatenate([pairs[:, 0], pairs[:, 1]])
         source = np.concatenate([pairs[:, 1], pairs[:, 0]])
@@ -104,13 +107,26 @@ class NearPairs:
                              self.source, self.neighbours, self.share, self.inner, self.outer, F, out)
         return out
 
-    def induced(self, x, F):
-        """8 pi mu times the velocity all drags F induce at each node (n, 3), of x's type (kernels)."""
-        from gossamer_plugins.slender_body.kernels import apply_pairs, stokeslet_sum
+    def induced(self, x, F, single=False):
+        """8 pi mu times the velocity all drags F induce at each node (n, 3), of x's type (kernels).
+
+        ``single``: the point Stokeslets in single precision (kernels.stokeslet_sum_single, x real), about
+        2e-7 of the largest; the near pairs' corrections stay in double precision.
+        """
+        from gossamer_plugins.coulomb.direct import high_low
+        from gossamer_plugins.slender_body.kernels import apply_pairs, stokeslet_sum, stokeslet_sum_single
 
         F = np.ascontiguousarray(F, dtype=float)
         out = np.empty((3, x.shape[0]), dtype=x.dtype)
-        stokeslet_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(F.T), out)
+        f_max = float(np.abs(F).max())
+        if single and f_max > 0.0:
+            if self.high_low is None:
+                self.high_low = high_low(x, np.float32)
+            high, low, span = self.high_low
+            stokeslet_sum_single(*high, *low, *np.ascontiguousarray((F / f_max).T, dtype=np.float32), out)
+            out *= f_max / span
+        else:
+            stokeslet_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(F.T), out)
         out = np.ascontiguousarray(out.T)
         apply_pairs(self.start, self.source, self.W, F, out)
         return out
@@ -225,13 +241,14 @@ class Mobility:
             R[self.hub] += self.body_drag * np.eye(3)
         return R
 
-    def nonlocal_velocity(self, x, t, F):
-        """D F (m/s): the nodes' velocities relative to the air that RFT leaves out, per unit of -drag."""
+    def nonlocal_velocity(self, x, t, F, single=False):
+        """D F (m/s): the nodes' velocities relative to the air that RFT leaves out, per unit of -drag
+        (``single``: the point Stokeslets in single precision, NearPairs.induced)."""
         if not self.nonlocal_:
             return np.zeros(x.shape, dtype=x.dtype)
         tF = np.sum(t * F, axis=1)
         local = self.alpha_perp[:, None] * F + ((self.alpha_par - self.alpha_perp) * tF)[:, None] * t
-        return local + self.near_pairs(x).induced(x, F) / (8.0 * math.pi * self.mu)
+        return local + self.near_pairs(x).induced(x, F, single) / (8.0 * math.pi * self.mu)
 
     def nonlocal_derivative(self, x, t, F, dx):
         """(dD/dx dx) F (m/s): the self part's through the tangents by a complex step, the pairs' analytic."""
@@ -282,10 +299,11 @@ class Mobility:
         """
         if not self.nonlocal_:
             return b.copy()
+        single = rtol >= SINGLE_RTOL
 
         def times(z):
             z = z.reshape(-1, 3)
-            return (z + apply_blocks(R, self.nonlocal_velocity(x, t, z))).ravel()
+            return (z + apply_blocks(R, self.nonlocal_velocity(x, t, z, single))).ravel()
 
         # Fresh: factored at this state (the near pairs' cache holds one state), so nothing better to factor.
         near = self.near_pairs(x)
@@ -338,5 +356,5 @@ class Mobility:
         if not self.nonlocal_:
             return np.zeros_like(F)
         dDF = self.nonlocal_derivative(x, t, F, dx)
-        rhs = -apply_blocks(R, dDF + self.nonlocal_velocity(x, t, local))
+        rhs = -apply_blocks(R, dDF + self.nonlocal_velocity(x, t, local, rtol >= SINGLE_RTOL))
         return self.solve(x, t, R, rhs, None, rtol)
