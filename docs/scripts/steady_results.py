@@ -203,11 +203,8 @@ MODELS = (("rft", "RFT"), ("slender_body", "SBT"))
 
 @section
 def hydrodynamics_threads() -> str:
-    """RFT and slender-body drag against n_t at F_l_bar = 2.5: v_bar, tip spread, cone, wall time (n_t = 1 to 32
-    and, tip charge only, the many-thread campaign's 64 and 100)."""
+    """RFT and slender-body drag against n_t at F_l_bar = 2.5: v_bar, tip spread, cone, wall time."""
     rows = rows_of("hydrodynamics_threads")
-    if (DATA / "hydrodynamics_many_threads.results.csv").exists():
-        rows += [{**r, "charge.distribution": r["distribution"]} for r in rows_of("hydrodynamics_many_threads")]
     counts = sorted({r["threads.count"] for r in rows})
     index = by(rows, "air.hydrodynamics", "charge.distribution", "threads.count")
     out = []
