@@ -381,3 +381,60 @@ def test_every_sweep_file_of_the_project_expands_into_valid_cases(path):
     plan = load_sweep(path)
     assert plan.tasks and all(task.error is None for task in plan.tasks), \
         [task.error for task in plan.tasks if task.error][:1]
+
+
+def test_a_rank_done_before_the_others_waits_for_them_asleep(monkeypatch):
+    """quiet_barrier polls a non-blocking barrier and sleeps between polls: a rank whose cases are done
+    must not spin a core in the first collective at exit (PETSc's finalisation) while another rank still
+    runs a case on it. Here the barrier completes at its fourth poll: three pauses, no busy loop."""
+    import gossamer.apps.sweep.scheduler as scheduler
+
+    class Request:
+        polls = 0
+
+        def Test(self):
+            Request.polls += 1
+            return Request.polls > 3
+
+    class Comm:
+        def Ibarrier(self):
+            return Request()
+
+    pauses = []
+    monkeypatch.setattr(scheduler.time, "sleep", pauses.append)
+    scheduler.quiet_barrier(Comm(), pause=0.05)
+    assert Request.polls == 4 and pauses == [0.05] * 3
+
+
+WAITING = """
+import resource, sys, time
+from mpi4py import MPI
+from gossamer.apps.sweep.scheduler import quiet_barrier
+comm = MPI.COMM_WORLD
+if comm.Get_rank() == 0:
+    time.sleep(2.0)
+    quiet_barrier(comm)
+    time.sleep(2.0)
+    comm.Barrier()
+else:
+    cpu = [0.0, 0.0]
+    for k, wait in enumerate((quiet_barrier, lambda c: c.Barrier())):
+        before = resource.getrusage(resource.RUSAGE_SELF).ru_utime
+        wait(comm)
+        cpu[k] = resource.getrusage(resource.RUSAGE_SELF).ru_utime - before
+    print(*cpu)
+"""
+
+
+@pytest.mark.skipif(MPIRUN is None, reason="mpirun not installed")
+def test_quiet_barrier_spends_no_core_where_mpis_own_barrier_spins():
+    """Under mpirun, rank 1 waits 2 s for rank 0 in quiet_barrier, then 2 s in MPI's Barrier: the first
+    uses under 0.3 s of CPU (measured 0.002 s), the second (Open MPI polls) over 0.5 s (measured 0.97 s
+    with the other core busy), so the check can fail."""
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    result = subprocess.run([MPIRUN, "-n", "2", sys.executable, "-c", WAITING], capture_output=True, text=True,
+                            timeout=60, env=env)
+    assert result.returncode == 0, result.stderr
+    quiet, spinning = (float(v) for v in result.stdout.split())
+    assert quiet < 0.3 and spinning > 0.5

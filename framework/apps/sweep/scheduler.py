@@ -390,6 +390,15 @@ def worker(comm, out: Path) -> None:
         comm.send(run_task(task, out, rank), dest=0, tag=TAG_DONE)
 
 
+def quiet_barrier(comm, pause: float = 0.05) -> None:
+    """Wait for every rank of ``comm`` without spinning a core: a rank done before the others would
+    otherwise busy-wait in the first collective at exit (PETSc's finalisation), beside a rank still running
+    a case."""
+    request = comm.Ibarrier()
+    while not request.Test():
+        time.sleep(pause)
+
+
 def most_charged_nodes(tasks: list[Task]) -> int:
     """The most charged nodes of any case among ``tasks`` (their scenes built without a field: numpy only).
 
@@ -426,6 +435,7 @@ def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedic
         settle_vector_width(charged)
         settle_threads(comm.Get_size())
         worker(comm, out)
+        quiet_barrier(comm)
         return {"worker": True}
     error, charged = None, 0
     try:
@@ -446,7 +456,10 @@ def run_sweep(sweep_file, out, overrides=(), where=(), retry_failed=False, dedic
     campaign = Campaign(plan, tasks, out, comm if comm.Get_size() > 1 else None, retry_failed,
                         dedicated_master, echo, stop_after)
     campaign.where = list(where)
-    return campaign.run()
+    stats = campaign.run()
+    if comm.Get_size() > 1:   # every worker has been told to stop (an error above ends the job instead)
+        quiet_barrier(comm)
+    return stats
 
 
 def list_cases(sweep_file, out, overrides=(), where=()) -> list[dict]:
