@@ -436,3 +436,20 @@ def test_a_thread_folded_back_on_itself_is_measured_as_a_sharp_turn():
     x[4:, 2] = 2 * x[3, 2] - x[4:, 2]                                             # the last edges turn back
     q[: x.size] = x.ravel()
     assert max_turning_angle(scene, q) == pytest.approx(180.0, abs=1e-6) and FOLD_ANGLE < 180.0
+
+
+def test_a_state_balanced_only_to_newtons_tolerance_is_steady_once_its_velocity_moves_by_its_noise():
+    """gossamer.drivers.terminal.steady on the rows of real solves (tolerance 1e-9, ftol 1e-8):
+    - tip-charged n_t = 16 with slender-body drag, step 20 of a campaign solve that then sat at such rows
+      until its 500 steps ran out (mismatch 2.2e-8, change 2.2e-8, steady residual 9.9e-9): steady, its
+      velocity known only to about r |V|;
+    - a rigid state must still meet the tolerance itself (RFT, two threads, at tolerance 1e-13: mismatch
+      6.7e-14, change 2.1e-10, residual 1.5e-8 is not steady; the next step's change is 2.7e-14);
+    - a state still drifting (change 1e-6 at residual 1e-8), or not balanced (residual 1e-6), is not."""
+    from gossamer.drivers.terminal import steady
+
+    assert steady(2.249e-8, 2.241e-8, 9.946e-9, 1e-9, 1e-8)
+    assert not steady(6.74e-14, 2.11e-10, 1.46e-8, 1e-13, 1e-8)
+    assert steady(1.12e-16, 2.70e-14, 6.59e-9, 1e-13, 1e-8)
+    assert not steady(2.2e-8, 1e-6, 1e-8, 1e-9, 1e-8)
+    assert not steady(2.2e-8, 1e-10, 1e-6, 1e-9, 1e-8)

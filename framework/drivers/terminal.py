@@ -34,7 +34,9 @@ mode along which large steps drift by round-off; r_i = x_i - x_0).
 (``terminal.tolerance``; the floor keeps a hovering spider, V ~ 0, reachable), or,
 where dt cannot grow far enough for that (Newton's tolerance leaves a velocity
 mismatch ~ 1/dt), when the steady residual is below 10 ``solver.ftol``, the
-mismatch below sqrt(tol) and the spider's velocity change below tol.
+mismatch below sqrt(tol) and the spider's velocity change below tol or, since the
+velocity of a state balanced only to a steady residual r (in F_ref) is known to
+about r |V|, below 10 r.
 """
 
 from __future__ import annotations
@@ -61,10 +63,26 @@ RIGID_SHARE = 0.999
 # The stability check's shift, in sigma = |V|/l_t: every unstable mode up to 2 PROBE sigma lies nearer it than
 # any stable mode (slow_modes).
 PROBE = 100.0
+# A balanced state whose spider velocity changes by at most this many steady residuals per step has settled.
+SETTLED_RESIDUALS = 10.0
 # The relative error the stability check's GMRES (to 1e-8) accepts of a matrix-free Jacobian action.
 ACTION_RTOL = 1e-10
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
+
+
+def steady(mismatch: float, change: float, residual: float, tol: float, ftol: float) -> bool:
+    """Whether a pseudo-time step ended on the terminal state (module docstring): the velocity mismatch,
+    the spider's velocity change (both relative to s), the steady residual r (in F_ref), the terminal
+    tolerance and Newton's ftol."""
+    rigid = mismatch <= tol
+    # Newton's tolerance leaves a shape error ~ ftol W / K_soft, i.e. a mismatch ~ 1/dt: where dt cannot
+    # grow far enough, a state whose steady residual is at Newton's tolerance is steady.
+    balanced = residual <= 10.0 * ftol and mismatch <= math.sqrt(tol)
+    # Balanced only to Newton's tolerance (not rigid), V is known to about r |V|: a change within
+    # SETTLED_RESIDUALS r is the noise of that tolerance, not a drift.
+    settled = change <= tol or (balanced and not rigid and change <= SETTLED_RESIDUALS * residual)
+    return (rigid or balanced) and settled
 
 
 def check_case(case) -> None:
@@ -267,11 +285,8 @@ class TerminalSolver:
             peak = max(peak, res.velocity_mismatch)
             if integ.t >= t_release and res.velocity_mismatch <= max(ESCAPED, 0.1 * peak):
                 dt_cap = math.inf  # past the unstable motion, settling near the next state: converge onto it
-            rigid = res.velocity_mismatch <= tol
-            # Newton's tolerance leaves a shape error ~ ftol W / K_soft, i.e. a mismatch ~ 1/dt: where dt
-            # cannot grow far enough, a state whose steady residual is at Newton's tolerance is steady.
-            balanced = res.steady_residual <= 10.0 * self.ftol and res.velocity_mismatch <= math.sqrt(tol)
-            if (rigid or balanced) and res.velocity_change <= tol and dt_cap == math.inf:
+            if steady(res.velocity_mismatch, res.velocity_change, res.steady_residual, tol, self.ftol) \
+                    and dt_cap == math.inf:
                 res.converged = True
                 res.message = (f"terminal state after {res.steps} pseudo-time steps: velocity mismatch "
                                f"{res.velocity_mismatch:.2e}, change {res.velocity_change:.2e} "
