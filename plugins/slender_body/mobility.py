@@ -187,7 +187,7 @@ class Mobility:
         L = self.local_log
         self.alpha_perp = np.where(on_thread, (2.0 + L) / eight - 1.0 / self.eta_perp, 0.0) / self.dl
         self.alpha_par = np.where(on_thread, 2.0 * L / eight - 1.0 / self.eta_par, 0.0) / self.dl
-        self.preconditioner = None   # (P, LU) of near_operator at some earlier state, and its NearPairs
+        self.preconditioner = None   # (P, LU) of near_operator at some earlier state, and that state's x
 
     def cell_logs(self, s, lo, hi, thread_lo, thread_hi):
         """L_k = Lambda_k + c_k of each thread node (module docstring); 0 at the hub."""
@@ -305,11 +305,10 @@ class Mobility:
             z = z.reshape(-1, 3)
             return (z + apply_blocks(R, self.nonlocal_velocity(x, t, z, single))).ravel()
 
-        # Fresh: factored at this state (the near pairs' cache holds one state), so nothing better to factor.
-        near = self.near_pairs(x)
-        fresh = self.preconditioner is not None and self.preconditioner[2] is near
+        # Fresh: factored at this state, so there is nothing better to factor.
+        fresh = self.preconditioner is not None and np.array_equal(self.preconditioner[2], x)
         if self.preconditioner is None:
-            self.preconditioner = (*self.near_operator(x, t, R), near)
+            self.preconditioner = (*self.near_operator(x, t, R), x.copy())
             fresh = True
         while True:
             P, lu, _ = self.preconditioner
@@ -326,7 +325,7 @@ class Mobility:
             if miss <= 1e3 * rtol and count[0] <= LU_FRESH_ITERATIONS:
                 return z.reshape(-1, 3)
             if not fresh:        # a stale preconditioner: factor this state's and solve again if need be
-                self.preconditioner = (*self.near_operator(x, t, R), near)
+                self.preconditioner = (*self.near_operator(x, t, R), x.copy())
                 fresh = True
                 if miss <= 1e3 * rtol:
                     return z.reshape(-1, 3)
