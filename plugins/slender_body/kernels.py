@@ -130,16 +130,14 @@ FAST = {"fastmath": {"nsz", "arcp", "contract", "reassoc"}, "error_model": "nump
 def stokeslet_sum(px, py, pz, fx, fy, fz, out):
     """out[:, k] = sum_{j != k} S(x_k - x_j) F_j, the point Stokeslets of all other nodes (N/m).
 
-    px, py, pz: positions per component (n,) (float or complex); fx, fy, fz
-    forces per component (n,) real; out (3, n) of the positions' type. Each
-    row is summed by one thread in a fixed order: the same for any thread count.
+    px, py, pz: positions per component (n,); fx, fy, fz forces per component
+    (n,); out (3, n). Each row is summed by one thread in a fixed order: the
+    same for any thread count.
     """
     n = px.shape[0]
     for k in prange(n):
         xk, yk, zk = px[k], py[k], pz[k]
-        a0 = 0.0 * xk
-        a1 = 0.0 * xk
-        a2 = 0.0 * xk
+        a0 = a1 = a2 = 0.0
         for j in range(n):
             rx, ry, rz = xk - px[j], yk - py[j], zk - pz[j]
             r2 = rx * rx + ry * ry + rz * rz

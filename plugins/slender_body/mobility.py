@@ -108,16 +108,16 @@ class NearPairs:
         return out
 
     def induced(self, x, F, single=False):
-        """8 pi mu times the velocity all drags F induce at each node (n, 3), of x's type (kernels).
+        """8 pi mu times the velocity all drags F induce at each node (n, 3) (kernels).
 
-        ``single``: the point Stokeslets in single precision (kernels.stokeslet_sum_single, x real), about
+        ``single``: the point Stokeslets in single precision (kernels.stokeslet_sum_single), about
         2e-7 of the largest; the near pairs' corrections stay in double precision.
         """
         from gossamer_plugins.coulomb.direct import high_low
         from gossamer_plugins.slender_body.kernels import apply_pairs, stokeslet_sum, stokeslet_sum_single
 
         F = np.ascontiguousarray(F, dtype=float)
-        out = np.empty((3, x.shape[0]), dtype=x.dtype)
+        out = np.empty((3, x.shape[0]))
         f_max = float(np.abs(F).max())
         if single and f_max > 0.0:
             if self.high_low is None:
