@@ -6,8 +6,9 @@ Random positions in a 0.5 m box, uniform charges; the action is applied to a
 random displacement. Prints n, the forces' and the action's ms per call and
 ns per pair (n (n - 1) / 2 pairs); the action both in double and in single precision.
 With GOSSAMER_VECTOR_WIDTH=512 in the environment the kernels compile for
-512-bit vectors (gossamer.core.vector_width) and the forces refine the inverse
-distance from single precision's estimate, as the Coulomb term then does.
+512-bit vectors (gossamer.core.vector_width), and the forces refine the inverse
+distance from single precision's estimate where the Coulomb term then does
+(``refined_inverse_distance``; ``--refine on`` or ``off`` to compare).
 With ``--threads`` each size is timed on each thread count (numba.set_num_threads)
 and ``--csv`` appends the rows (benchmarks/results-kernel-threads.csv): the kernels'
 own parallel scaling, which bounds a whole run's on the same machine. Beside them,
@@ -62,14 +63,17 @@ def scalar_chain(n: int, tasks: int = 64):
 def main(argv=None) -> int:
     import numba
 
-    from gossamer.core.vector_width import wide_vectors
+    from gossamer.core.vector_width import refined_inverse_distance, wide_vectors
     from gossamer_plugins.coulomb.direct import all_pairs_action, all_pairs_forces
 
     parser = argparse.ArgumentParser(prog="benchmarks/kernels.py")
     parser.add_argument("sizes", nargs="*", type=int, default=[800, 3200, 10000])
     parser.add_argument("--threads", nargs="+", type=int, default=[1], help="thread counts to time on")
+    parser.add_argument("--refine", choices=("auto", "on", "off"), default="auto",
+                        help="the forces' refined inverse distance (auto: as the Coulomb term chooses)")
     parser.add_argument("--csv", help="append the rows to this CSV file")
     args = parser.parse_args(argv)
+    refine = refined_inverse_distance() if args.refine == "auto" else args.refine == "on"
     rng = np.random.default_rng(0)
     k_e = 8.9875517923e9
     kernels = ("forces", "action", "single", "chain")
@@ -81,7 +85,7 @@ def main(argv=None) -> int:
         d = [np.ascontiguousarray(c) for c in rng.standard_normal((3, n))]
         charge = np.full(n, 2.5e-11)
         single, zero = np.float32, np.zeros(n)
-        forces_args = (*x, charge, k_e, 0.0, wide_vectors())
+        forces_args = (*x, charge, k_e, 0.0, refine)
         action_args = (*x, zero, zero, zero, charge, k_e, *d, 1.0)
         # The single-precision pass on O(1) data in high and low parts, as the Coulomb term hands it over.
         high = [c.astype(single) for c in x]
@@ -102,7 +106,7 @@ def main(argv=None) -> int:
                 numba.set_num_threads(settled)
             print(f"{n:>7} {threads:>7}" + "".join(f" {1e3 * t:>10.3f} {1e9 * t / pairs:>8.2f}" for t in times[:3])
                   + f" {1e3 * times[3]:>10.3f}")
-            rows.append({"n": n, "threads": threads, "wide_vectors": wide_vectors(),
+            rows.append({"n": n, "threads": threads, "wide_vectors": wide_vectors(), "refine": refine,
                          **{f"{name}_ms": round(1e3 * t, 4) for name, t in zip(kernels, times)}})
     if args.csv:
         from benchmarks.__main__ import write_csv

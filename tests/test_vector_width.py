@@ -222,3 +222,12 @@ def test_a_whole_run_on_512_bit_vectors_reaches_the_256_bit_states(tmp_path):
     assert wide["steps"] == narrow["steps"] and wide["rejected_steps"] == narrow["rejected_steps"]
     # ftol 1e-10 of the spider's weight: states agree to far below a micrometre.
     np.testing.assert_allclose(wide["final_position"], narrow["final_position"], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("cpu_name, refined", [("sapphirerapids", True), ("skylake-avx512", True),
+                                                 ("znver4", False), ("znver5", False)])
+def test_the_forces_refine_the_inverse_distance_with_512_bit_vectors_except_where_square_roots_are_fast(
+        cpu_name, refined):
+    wide = {"NUMBA_CPU_FEATURES": "+avx512f,-prefer-256-bit", "GOSSAMER_NUMBA_CPU_FEATURES": "+avx512f,-prefer-256-bit"}
+    assert vector_width.refined_inverse_distance(wide, cpu_name) is refined
+    assert vector_width.refined_inverse_distance({}, cpu_name) is False       # 256-bit vectors: never

@@ -36,6 +36,9 @@ WIDTHS = ("auto", "256", "512")
 # Charged nodes from which 'auto' takes 512-bit vectors: where the all-pairs passes gain more than the
 # rest of a Newton iteration loses (benchmarks/thresholds.md).
 WIDE_FROM = 1_000
+# Processors (LLVM's names) whose 512-bit double-precision square roots and divisions are fast enough that
+# the all-pairs forces' refined inverse distance costs more than it saves (benchmarks/thresholds.md).
+FAST_SQRT_PROCESSORS = ("znver",)
 
 
 def prefer_wide_vectors(environ=os.environ) -> bool:
@@ -115,6 +118,18 @@ def lift_256_bit_preference(environ) -> bool:
         from numba.core import config
         config.reload_config()
     return True
+
+
+def refined_inverse_distance(environ=os.environ, cpu_name=None) -> bool:
+    """Whether the all-pairs forces take the inverse distance from single precision's estimate refined by two
+    Newton steps (``coulomb.direct.inverse_distance``): with 512-bit vectors, on processors other than
+    FAST_SQRT_PROCESSORS. ``cpu_name``: LLVM's name of the processor (default: this host's)."""
+    if not wide_vectors(environ):
+        return False
+    if cpu_name is None:
+        from llvmlite import binding
+        cpu_name = binding.get_host_cpu_name()
+    return not cpu_name.startswith(FAST_SQRT_PROCESSORS)
 
 
 def wide_vectors(environ=os.environ) -> bool:

@@ -13,7 +13,7 @@ import numpy as np
 from gossamer import CaseError, Key, MatrixFreeTerm, RunFailure, hookimpl
 from gossamer.core.case import at_least, in_range, non_negative, positive
 from gossamer.core.constants import COULOMB_CONSTANT
-from gossamer.core.vector_width import wide_vectors
+from gossamer.core.vector_width import refined_inverse_distance
 
 # Compiled kernels are imported where they are used: loading the plugins then builds nothing in numba,
 # so the vector width can still follow the case (gossamer.core.vector_width).
@@ -133,7 +133,7 @@ class Coulomb(MatrixFreeTerm):
         self.dofs = np.concatenate([scene.node_dofs(self.pair[:, 0]), scene.node_dofs(self.pair[:, 1])], axis=1)
         self.node_stencils = scene.node_dofs(nodes)
         self.min_distance = self.config["min_distance"] or 2.0 * scene.case["threads"]["radius"]
-        self.refine = wide_vectors()  # the forces' Newton-refined inverse distance pays with 512-bit vectors only
+        self.refine = refined_inverse_distance()
         self.tree = None  # the far action's tree at the last positions (far_action "tree" or "auto")
         x0 = scene.positions(scene.q0)[nodes]
         d, _, _ = self.closest_pair(x0)
