@@ -209,7 +209,7 @@ def all_pairs_forces(px, py, pz, charge, k_e, limit2, refine=False):
     precision's reciprocal square root and takes two Newton steps in double
     precision (relative error about 2e-7 -> 1e-13 -> 4e-16, the last
     double precision's rounding, for r^2 from 1e-14 to 1e6 m^2): that pays with
-    512-bit vectors only (:mod:`gossamer.core.vector_width`). Distances beyond
+    512-bit vectors on most processors (``vector_width.refined_inverse_distance``). Distances beyond
     single precision's range (below 1e-19 m, where forces are refused
     anyway, or above 1e19 m) are not for it. The near pairs' share is taken
     out by the caller (their forces come from :func:`pair_forces`). Two
