@@ -25,13 +25,17 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+# The near pairs' closed forms: fused multiply-adds and reciprocals, but no reassociation, so the forms free of
+# cancellation stay as written.
+NEAR = {"fastmath": {"nsz", "arcp", "contract"}, "error_model": "numpy", "cache": True}
 
-@njit(cache=True, inline="always", error_model="numpy")
+
+@njit(inline="always", **NEAR)
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(inline="always", **NEAR)
 def _half_edge_geometry(xk, xj, xn, dk, dj, dn):
     """The half edge x_j -> (x_j + x_n)/2 seen from x_k: its unit tangent t, x_k's offset p normal to it,
     the integrals A0, I1, I2, I3 of 1/r, u/r^3, u^2/r^3, 1/r^3 along it (r^2 = |p|^2 + u^2), its length,
@@ -89,7 +93,7 @@ def _half_edge_geometry(xk, xj, xn, dk, dj, dn):
     return (t, p, A0, I1, I2, I3, length, d), (dt, dp, dA0, dI1, dI2, dI3, dlength)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(inline="always", **NEAR)
 def _half_edge(xk, xj, xn, dk, dj, dn, g_share, Fj, out, dout):
     """Add the velocity (times 8 pi mu) of the half edge x_j -> (x_j + x_n)/2 carrying g_share F_j, at x_k,
     to out, and its derivative along the displacements dk, dj, dn at fixed F_j to dout."""
@@ -109,7 +113,7 @@ def _half_edge(xk, xj, xn, dk, dj, dn, g_share, Fj, out, dout):
                     + (dt[i] * tg + t[i] * dtg) * I2 + t[i] * tg * dI2)
 
 
-@njit(cache=True, inline="always", error_model="numpy")
+@njit(inline="always", **NEAR)
 def _blend(r, inner, outer):
     """(w, dw/dr): 1 below inner, 0 beyond outer, the quintic smooth step 1 - (10 s^3 - 15 s^4 + 6 s^5) between."""
     if r <= inner:
@@ -197,7 +201,7 @@ def stokeslet_sum_single(hx, hy, hz, lx, ly, lz, fx, fy, fz, out):
         out[2, k] = a2
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, **NEAR)
 def pair_matrices(x, target, source, neighbours, share, inner, outer, W, closest):
     """W[p] = w(r) (C - S(r)) of each near pair p (target k, source j, r = |x_k - x_j|), 3 x 3 (module docstring).
 
@@ -212,7 +216,7 @@ def pair_matrices(x, target, source, neighbours, share, inner, outer, W, closest
                              min(n, (task + 1) * CHUNK))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**NEAR)
 def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, closest, first, stop):
     """The pairs first <= p < stop of :func:`pair_matrices`."""
     for p in range(first, stop):
@@ -243,7 +247,7 @@ def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, 
         closest[p] = best
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, **NEAR)
 def pair_derivatives(x, dx, start, source, neighbours, share, inner, outer, F, out):
     """out[k] += d/dx (sum over k's near pairs of w(r) (C - S(r)) F_j) dx at fixed F: the near pairs'
     part of the Jacobian action (N/m per unit of dx, m)."""
@@ -253,7 +257,7 @@ def pair_derivatives(x, dx, start, source, neighbours, share, inner, outer, F, o
                                 task * NODES_PER_TASK, min(n, (task + 1) * NODES_PER_TASK))
 
 
-@njit(cache=True, error_model="numpy")
+@njit(**NEAR)
 def _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, outer, F, out, first, stop):
     """The targets first <= k < stop of :func:`pair_derivatives`."""
     cell, dcell, acc = np.zeros(3), np.zeros(3), np.zeros(3)
@@ -324,7 +328,7 @@ def stokeslet_gradient_sum(px, py, pz, fx, fy, fz, dx, dy, dz, out):
         out[2, k] = a2
 
 
-@njit(parallel=True, cache=True, error_model="numpy")
+@njit(parallel=True, **NEAR)
 def apply_pairs(start, source, W, F, out):
     """out[k] += sum over k's pairs p (start[k] <= p < start[k + 1]) of W[p] F[source[p]]."""
     n = start.shape[0] - 1
