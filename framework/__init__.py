@@ -17,6 +17,7 @@ Contracts:
 
 - ``ForceTerm``: base class of force terms (stencils, forces, exact Jacobians);
 - ``MatrixFreeTerm``: opt-in base of terms that apply part of their Jacobian as an action (Newton-Krylov);
+  ``ActionSystem``: such an action written with unknowns of the term's own (an inner linear system);
 - ``StepContext``: what a term may read about the step (``q_old``, ``v_old``, ``dt``, times);
 - ``FieldModel``: base class of electric-field models E(z), dE/dz;
 - ``Key`` and its checks ``positive``, ``non_negative``, ``at_least``,
@@ -50,13 +51,13 @@ prefer_wide_vectors()  # before any compiled kernel: numba reads it when it firs
 
 from .core.case import Case, Key, at_least, case_from_dict, in_range, load_case, non_negative, positive
 from .core.errors import CaseError, GossamerError, PluginError, RunFailure
-from .core.force_term import FieldModel, ForceTerm, MatrixFreeTerm, StepContext
+from .core.force_term import ActionSystem, FieldModel, ForceTerm, MatrixFreeTerm, StepContext
 from .core.hookspecs import hookimpl
 from .core.registry import Registry, build_registry, plugin_manager
 from .core.scene import Scene, build_scene
 
 __all__ = [
-    "Case", "CaseError", "FieldModel", "ForceTerm", "GossamerError", "Key", "MatrixFreeTerm", "PluginError", "Registry",
+    "ActionSystem", "Case", "CaseError", "FieldModel", "ForceTerm", "GossamerError", "Key", "MatrixFreeTerm", "PluginError", "Registry",
     "RunFailure", "Scene", "Simulation", "StepContext", "StepEvent", "at_least", "build_registry",
     "build_scene", "case_from_dict", "hookimpl", "in_range", "load_case", "non_negative",
     "plugin_manager", "positive", "run_case", "testing", "run", "load", "sweep", "Result",

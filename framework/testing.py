@@ -19,6 +19,7 @@ Building blocks, for closed-form tests of a term:
 - ``step_context(scene, q)``: a step with a nearby old state and a random old velocity;
 - ``term_force(term, q, step)``: a term's force as a full DOF vector;
 - ``fd_check`` and ``taylor_check``: the two halves of ``check_term`` at one state;
+- ``action_system_error(term, q, step)``: a term's ``action_system`` against its ``jacobian_action``;
 - ``jacobian_report(term, q, step)``: the dense Jacobian against finite
   differences, naming the worst entries (``x3.z``, ``theta5``) for debugging.
 """
@@ -143,6 +144,8 @@ def direction(scene, rng) -> np.ndarray:
 
 
 EPS = np.finfo(float).eps
+# A term's action_system against its jacobian_action: both solve one linear system, each to about 1e-12.
+SYSTEM_RTOL = 1e-8
 
 
 def check_contract(term: ForceTerm, q, step) -> None:
@@ -203,6 +206,35 @@ def check_blocks(term: ForceTerm, q, step, seed=2, h=1e-6, steps=(1e-3, 5e-4, 2.
     return reports
 
 
+def action_system_error(term: ForceTerm, q, step, seed: int = 3) -> float:
+    """How far a term's ``action_system`` is from its ``jacobian_action`` at one state (0 without a system).
+
+    z is solved from the system's constraint by GMRES preconditioned by its own ``precondition``, to 1e-12;
+    returns the largest relative difference, over the blocks, of action(d, z) and jacobian_action(d).
+    """
+    from scipy.sparse.linalg import LinearOperator, gmres
+
+    system = term.action_system(q, step) if matrix_free(term) else None
+    if system is None:
+        return 0.0
+    d = direction(term.scene, np.random.default_rng(seed))
+    zero = np.zeros(system.size)
+    A = LinearOperator((system.size,) * 2, matvec=lambda z: system.constraint(np.zeros_like(d), z), dtype=float)
+    M = LinearOperator((system.size,) * 2, matvec=system.precondition, dtype=float)
+    z, info = gmres(A, -system.constraint(d, zero), rtol=1e-12, atol=0.0, restart=200, maxiter=5, M=M)
+    if info != 0:
+        return np.inf
+    worst = 0.0
+    for mine, theirs in zip(system.action(d, z), term.jacobian_action(q, step, d)):
+        if theirs is None:
+            if mine is not None:
+                return np.inf
+            continue
+        scale = float(np.linalg.norm(theirs)) or 1.0
+        worst = max(worst, float(np.linalg.norm(np.asarray(mine) - theirs)) / scale)
+    return worst
+
+
 def taylor_rate(steps, remainders, floors=None) -> float:
     """Slope of log(remainder) against log(step), over the steps above round-off."""
     r = np.asarray(remainders, dtype=float)
@@ -221,11 +253,13 @@ def check_term(term_or_class, case: dict | Case | None = None, states=("straight
     On each of ``states`` (see :func:`random_state`) the contract is checked
     first (:func:`check_contract`: PluginError / RunFailure naming the term),
     then every block must pass the finite-difference check (``fd_rtol``) and
-    the Taylor check (``min_rate``); an AssertionError lists the failing
-    blocks. Returns the (state, BlockReport) pairs.
+    the Taylor check (``min_rate``), and a term's ``action_system``, where it
+    has one, must give its ``jacobian_action`` (:func:`action_system_error`,
+    to SYSTEM_RTOL); an AssertionError lists the failures. Returns the
+    (state, BlockReport) pairs.
     """
     scene = scene_for(case, manager=manager)
-    reports = []
+    reports, system_errors = [], []
     for k, kind in enumerate(states):
         term = (term_or_class(scene, config or {}) if isinstance(term_or_class, type)
                 else term_or_class(scene))
@@ -233,10 +267,13 @@ def check_term(term_or_class, case: dict | Case | None = None, states=("straight
         step = step_context(scene, q)
         for report in check_blocks(term, q, step, seed=10 + k):
             reports.append((kind, report))
+        system_errors.append((kind, action_system_error(term, q, step, seed=20 + k)))
     failures = [f"{kind}: block {r.block} FD error {r.fd_error:.2e} (limit {fd_rtol:g}), "
                 f"Taylor rate {r.taylor_rate:.2f} (limit {min_rate})"
                 for kind, r in reports
                 if r.fd_error > fd_rtol or r.taylor_rate < min_rate]
+    failures += [f"{kind}: its action_system differs from its jacobian_action by {error:.2e} (limit "
+                 f"{SYSTEM_RTOL:g})" for kind, error in system_errors if error > SYSTEM_RTOL]
     if failures:
         name = reports[0][1].term if reports else "?"
         raise AssertionError(f"force term '{name}' fails the Jacobian check:\n  " + "\n  ".join(failures))

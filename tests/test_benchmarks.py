@@ -104,3 +104,21 @@ def test_csv_written_before_a_new_column_is_rewritten_with_the_new_header(tmp_pa
     assert [r["scene"] for r in rows] == ["S1", "S8u", "S8t"]
     assert rows[0]["wall_s"] == "0.2" and rows[0]["repeats"] == ""
     assert rows[1]["wall_s_max"] == "2.3"
+
+
+def test_the_stability_check_timer_runs_both_ways_and_finds_the_same_modes(tmp_path):
+    """benchmarks/stability_check.py on two tip-charged threads of 10 nodes with slender-body drag: one row per
+    way, and the moving modes both found agree to 3e-6 sigma: ARPACK's tolerance 1e-8 on 1/(s - lambda) moves
+    lambda by up to 1e-8 |s - lambda|, 1.3e-6 sigma at 130 sigma from the probe s, in each way (measured:
+    1.6e-7)."""
+    from benchmarks.stability_check import main
+    from gossamer_plugins.slender_body.term import SlenderBodyDrag
+
+    with_system = SlenderBodyDrag.action_system
+    table = tmp_path / "stability.csv"
+    assert main(["--threads", "2", "--nodes", "10", "--csv", str(table)]) == 0
+    assert SlenderBodyDrag.action_system is with_system
+    rows = list(csv.DictReader(open(table)))
+    assert [r["inverse"] for r in rows] == ["augmented", "nested"]
+    assert all(float(r["wall_s"]) > 0 for r in rows)
+    assert float(rows[0]["difference_over_sigma"]) < 3e-6

@@ -128,6 +128,32 @@ def test_the_slender_body_jacobian_is_exact(air):
     assert nonlocal_block and all(r.scale > 0 for r in nonlocal_block)   # the action is not trivially zero
 
 
+def test_the_slender_body_action_system_gives_its_jacobian_action_and_a_wrong_one_is_caught():
+    """The action with the mobility's unknowns (action_system: z from its constraint, by GMRES to 1e-12)
+    against the nested jacobian_action on the checker's three states: measured 2.4e-14 to 4.8e-14 apart
+    (both solve the same system to 1e-12). A system whose action leaves out the local part J_induced - J_background
+    (a few per cent of the action here) fails check_term."""
+    from gossamer.testing import action_system_error, perturbed_states
+    from gossamer_plugins.slender_body.term import SlenderBodySystem
+
+    scene = build_scene(case_from_dict(term_case()))
+    for k, kind in enumerate(("straight", "bent", "twisted")):
+        term = SlenderBodyDrag(scene)
+        q = perturbed_states(scene, kind, seed=k)
+        assert action_system_error(term, q, step_context(scene, q)) < 5e-13
+
+    class WithoutLocal(SlenderBodySystem):
+        def action(self, dq, z):
+            return [None] * len(self.term._compiled) + [z.reshape(-1, 3)]
+
+    class Wrong(SlenderBodyDrag):
+        def action_system(self, q, step):
+            return WithoutLocal(self, self.linearisation(q, step))
+
+    with pytest.raises(AssertionError, match="action_system differs"):
+        check_term(Wrong, term_case())
+
+
 def test_the_near_pairs_derivative_is_the_derivative_of_their_closed_forms():
     """kernels.pair_derivatives (forward mode through the half edges' closed forms and the blend) against
     central differences of the same pairs' velocity (pair_matrices and apply_pairs, the evaluation's path),
@@ -273,10 +299,13 @@ def test_the_kernels_give_the_same_drag_on_any_number_of_threads():
     assert np.array_equal(one, two)
 
 
-def test_the_stability_check_splits_the_slender_body_action_into_damping_and_stiffness():
+@pytest.mark.parametrize("inverse", ["augmented", "nested"])
+def test_the_stability_check_splits_the_slender_body_action_into_damping_and_stiffness(inverse, monkeypatch):
     """The slow modes about a slender-body terminal state against the generalised eigenvalues of the dense
     C and K built column by column from the assembled Jacobian plus the action at dt = 1 and 1/2 s. Taking
-    the whole action as stiffness (as for Coulomb) moves them, so the comparison can fail."""
+    the whole action as stiffness (as for Coulomb) moves them, so the comparison can fail. Both ways of
+    solving with the shifted Jacobian: the mobility's unknowns beside the displacements (the default,
+    gossamer.solve.augmented), and an inner solve in every product (a term without an action_system)."""
     import scipy.linalg as la
     from gossamer.drivers.simulation import Simulation
     from gossamer.drivers.terminal import PROBE, TerminalSolver
@@ -290,6 +319,8 @@ def test_the_stability_check_splits_the_slender_body_action_into_damping_and_sti
     result = solver.solve()
     assert result.converged, result.message
     V = sim.integrator.v[:3].copy()
+    if inverse == "nested":
+        monkeypatch.setattr(SlenderBodyDrag, "action_system", lambda self, q, step: None)
     lam, _, pos, sigma = solver.slow_modes(V)
     asm, q = sim.assembler, sim.integrator.q
     v = solver.uniform_velocity(V)

@@ -173,6 +173,41 @@ class MatrixFreeTerm(ForceTerm):
         """A line for the run's description on how the term applies its Jacobian here (default None)."""
         return None
 
+    def action_system(self, q: np.ndarray, step: StepContext) -> "ActionSystem | None":
+        """The action at (q, step) as a linear system with unknowns of the term's own, or None (default).
+
+        A term whose :meth:`jacobian_action` solves an inner linear system (the
+        slender-body drag's mobility) can hand that system out, so that a solver
+        iterates on the displacements and the inner unknowns at once instead of
+        nesting one solve in every product (the stability check's shift-invert
+        solves, :mod:`gossamer.solve.augmented`).
+        """
+        return None
+
+
+class ActionSystem:
+    """A matrix-free Jacobian action written with auxiliary unknowns z: for a full DOF displacement dq,
+
+        jacobian_action(dq) = action(dq, z)   where   constraint(dq, z) = A z - B dq = 0.
+
+    ``size`` is the number of unknowns z, ``scale`` their typical magnitude (a float or one per unknown;
+    the solver iterates on z/scale and weighs the constraint by 1/scale). ``precondition(r)`` returns an
+    approximation of A^-1 r. Both ``action`` and ``constraint`` are linear in (dq, z); ``action`` returns
+    one entry per stencil block as :meth:`MatrixFreeTerm.jacobian_action` does.
+    """
+
+    size: int = 0
+    scale: float | np.ndarray = 1.0
+
+    def action(self, dq: np.ndarray, z: np.ndarray) -> list:
+        raise NotImplementedError
+
+    def constraint(self, dq: np.ndarray, z: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def precondition(self, r: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
 
 def matrix_free(term: ForceTerm) -> bool:
     """Whether ``term`` applies part of its Jacobian matrix-free in this scene."""

@@ -51,7 +51,7 @@ import numpy as np
 
 from gossamer.core.errors import CaseError, PluginError, RunFailure
 from gossamer.core.force_term import StepContext
-from gossamer.solve.newton import relaxed_rtol
+from gossamer.drivers.shift_invert import shift_invert
 
 ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
 # (or a tenth of the largest mismatch since it left: the unstable motion is over)
@@ -65,8 +65,6 @@ RIGID_SHARE = 0.999
 PROBE = 100.0
 # A balanced state whose spider velocity changes by at most this many steady residuals per step has settled.
 SETTLED_RESIDUALS = 10.0
-# The relative error the stability check's GMRES (to 1e-8) accepts of a matrix-free Jacobian action.
-ACTION_RTOL = 1e-10
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
 
@@ -371,17 +369,13 @@ class TerminalSolver:
 
         K = -dF/dq and C = -dF/dv (positions only, scaled rows) come from the assembled
         backward-Euler Jacobian J(dt) = M/dt^2 + C/dt + K at dt = 1 and 1/2 s with v = V,
-        plus, where a term applies part of its Jacobian matrix-free (Coulomb's far pairs), that
-        action, which belongs to K, or, for a term whose action depends on dt (``action_damps``: the
-        slender-body drag), K_a + s C_a as the action at dt = 1/s and C_a from the actions at 1/s and
-        1/(2 s) (the action is affine in 1/dt at fixed v). Shift-invert:
-        (K + s C)^-1 C x = x / (s - lambda), the inverse by LU of the assembled part, or GMRES
-        preconditioned by it (to 1e-8) when there is an action. A stable mode (Re lambda < 0) lies
+        plus the matrix-free terms' actions (:mod:`gossamer.drivers.shift_invert`). Shift-invert:
+        (K + s C)^-1 C x = x / (s - lambda). A stable mode (Re lambda < 0) lies
         further than s from s, so the unstable modes up to 2 s come first, then the neutral ones.
         Returns (lambda, eigenvectors, position rows, sigma).
         """
         import scipy.sparse as sp
-        from scipy.sparse.linalg import LinearOperator, eigs, gmres, splu
+        from scipy.sparse.linalg import eigs
 
         asm, q, integ = self.assembler, self.integ.q, self.integ
         v = self.uniform_velocity(V)
@@ -402,56 +396,13 @@ class TerminalSolver:
         mass = sp.diags((asm.inertia_mass / asm.row_scale[asm.free])[pos])
         A1, A2 = jacobian(1.0) - mass, jacobian(0.5) - 4.0 * mass
         C, K = (A2 - A1).tocsc(), (2.0 * A1 - A2).tocsc()
-        shifted = (K + s * C).tocsc()
-        lu = splu(shifted)
-        damping = C
-        if asm.matrix_free:
-            progress = [1.0]   # |r_0|/|r_k| of the running GMRES solve (inexact Krylov: newton.relaxed_rtol)
-
-            def action(x, dt):
-                du = np.zeros(asm.n_free)
-                du[pos] = x
-                return asm.jacobian_action(q, context(dt), du, rtol=relaxed_rtol(ACTION_RTOL, progress[0]))[pos]
-
-            if asm.action_damps:
-                # The action A(dt) = C_a/dt + K_a (a drag's): K_a + s C_a = A(1/s), s C_a = A(1/(2s)) - A(1/s).
-                def shifted_times(x):
-                    return shifted @ x + action(x, 1.0 / s)
-
-                def damping_times(x):
-                    return C @ x + (action(x, 0.5 / s) - action(x, 1.0 / s)) / s
-
-                damping = LinearOperator((n, n), matvec=damping_times, dtype=float)
-            else:
-                def shifted_times(x):
-                    return shifted @ x + action(x, 1.0)
-
-            full = LinearOperator((n, n), matvec=shifted_times, dtype=float)
-            preconditioner = LinearOperator((n, n), matvec=lu.solve, dtype=float)
-
-            # Below 1e-8 the action's round-off, amplified by the near-neutral modes, stalls GMRES.
-            def inverse(b):
-                progress[0] = 1.0
-                y, info = gmres(full, b, rtol=1e-8, atol=0.0, restart=100, maxiter=20, M=preconditioner,
-                                callback=lambda r: progress.__setitem__(0, 1.0 / max(r, 1e-300)),
-                                callback_type="pr_norm")
-                progress[0] = 1.0
-                if info == 0:
-                    return y
-                miss = np.linalg.norm(b - full @ y) / max(np.linalg.norm(b), np.finfo(float).tiny)
-                if miss > 1e-6:
-                    raise RunFailure(f"stability check: GMRES on the shifted Jacobian reached only {miss:.2g} "
-                                     f"(relative) in 2000 iterations. Fix: set terminal.stability = false, or "
-                                     f"[plugins.coulomb] jacobian = \"exact\" for this size")
-                return y
-        else:
-            inverse = lu.solve
-        op = LinearOperator((n, n), matvec=lambda x: inverse(damping @ x), dtype=float)
+        op, size = shift_invert(asm, q, context, s, C, K, pos)
         # A fixed start vector: ARPACK's own random one follows the process's earlier calls, so that which of
         # two degenerate unstable modes is left (and the state the solve ends on) depended on the cases before.
-        start = np.random.default_rng(0).standard_normal(n)
+        start = np.concatenate([np.random.default_rng(0).standard_normal(n), np.zeros(size - n)])
         theta, X = eigs(op, k=min(k, n - 2), which="LM", tol=1e-8 if asm.matrix_free else 1e-10, maxiter=20 * n,
                         v0=start)
+        X = X[:n]
         return s - 1.0 / theta, X, pos, sigma
 
     def perturb(self, mode) -> None:

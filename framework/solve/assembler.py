@@ -194,15 +194,27 @@ class Assembler:
         are not in COO form; COO values times ``du`` plus this is J du.
         ``rtol`` is the relative error the caller accepts.
         """
+        dq = self.full_displacement(du)
+        return sum((self.gather_action(term, term.jacobian_action(q, step, dq, rtol=rtol))
+                    for term in self.action_terms), np.zeros(self.n_free))
+
+    def full_displacement(self, du: np.ndarray) -> np.ndarray:
+        """A full DOF vector from free displacements (zero on the fixed DOFs)."""
         dq = np.zeros(self.scene.ndof)
         dq[self.free] = du
+        return dq
+
+    def gather_action(self, term, actions: list) -> np.ndarray:
+        """One term's per-block action (dF/dq) dq as the scaled Jacobian's part, -(dF/dq dq) / row_scale (free DOFs)."""
         total = np.zeros(self.scene.ndof)
-        for term in self.action_terms:
-            actions = term.jacobian_action(q, step, dq, rtol=rtol)
-            for block, action in zip(self.term_blocks[id(term)], actions):
-                if action is not None:
-                    total += np.bincount(block.flat, weights=np.ravel(action), minlength=self.scene.ndof)
+        for block, action in zip(self.term_blocks[id(term)], actions):
+            if action is not None:
+                total += np.bincount(block.flat, weights=np.ravel(action), minlength=self.scene.ndof)
         return -total[self.free] / self.row_scale[self.free]
+
+    def action_systems(self, q: np.ndarray, step: StepContext) -> list:
+        """(term, its ActionSystem at (q, step), or None where it has none) of every matrix-free term."""
+        return [(term, term.action_system(q, step)) for term in self.action_terms]
 
     @property
     def action_damps(self) -> bool:

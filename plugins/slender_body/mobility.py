@@ -291,6 +291,12 @@ class Mobility:
         except RuntimeError as error:   # exactly singular: nodes on top of each other's cells
             raise ArithmeticError(f"the slender-body near field has no LU ({error})") from None
 
+    def near_lu(self, x, t, R):
+        """The sparse LU of near_operator at x, factored unless the one kept is of this state."""
+        if self.preconditioner is None or not np.array_equal(self.preconditioner[2], x):
+            self.preconditioner = (*self.near_operator(x, t, R), x.copy())
+        return self.preconditioner[1]
+
     def solve(self, x, t, R, b, start=None, rtol=1e-13):
         """z with (I + R D) z = b (N), by GMRES from ``start``, right-preconditioned by the near part's LU.
 
@@ -308,7 +314,7 @@ class Mobility:
         # Fresh: factored at this state, so there is nothing better to factor.
         fresh = self.preconditioner is not None and np.array_equal(self.preconditioner[2], x)
         if self.preconditioner is None:
-            self.preconditioner = (*self.near_operator(x, t, R), x.copy())
+            self.near_lu(x, t, R)
             fresh = True
         while True:
             P, lu, _ = self.preconditioner
@@ -325,7 +331,7 @@ class Mobility:
             if miss <= 1e3 * rtol and count[0] <= LU_FRESH_ITERATIONS:
                 return z.reshape(-1, 3)
             if not fresh:        # a stale preconditioner: factor this state's and solve again if need be
-                self.preconditioner = (*self.near_operator(x, t, R), x.copy())
+                self.near_lu(x, t, R)
                 fresh = True
                 if miss <= 1e3 * rtol:
                     return z.reshape(-1, 3)
@@ -354,6 +360,13 @@ class Mobility:
         """
         if not self.nonlocal_:
             return np.zeros_like(F)
-        dDF = self.nonlocal_derivative(x, t, F, dx)
-        rhs = -apply_blocks(R, dDF + self.nonlocal_velocity(x, t, local, rtol >= SINGLE_RTOL))
+        rhs = -self.action_residual(x, t, R, F, local, dx, np.zeros_like(F), rtol >= SINGLE_RTOL)
         return self.solve(x, t, R, rhs, None, rtol)
+
+    def action_residual(self, x, t, R, F, local, dx, z, single=False):
+        """(I + R D) z + R ((dD/dx dx) F + D local) (N): zero for the z of :meth:`drag_action`.
+
+        One point-Stokeslet sum, of z + local (``single``: in single precision).
+        """
+        return z + apply_blocks(R, self.nonlocal_velocity(x, t, z + local, single)
+                                + self.nonlocal_derivative(x, t, F, dx))

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gossamer import CaseError, Key, MatrixFreeTerm, RunFailure, hookimpl
+from gossamer import ActionSystem, CaseError, Key, MatrixFreeTerm, RunFailure, hookimpl
 from gossamer.core.case import at_least, non_negative
 from gossamer_plugins.rft.term import drag_blocks
 from gossamer_plugins.slender_body.mobility import Mobility, apply_blocks
@@ -188,6 +188,17 @@ class SlenderBodyDrag(MatrixFreeTerm):
         With J_u the local Jacobian at air velocity u: dF = J_induced dx + z (mobility.drag_action), so
         the action is z + (J_induced - J_background) dx.
         """
+        c = self.linearisation(q, step)
+        induced = self.local_product(c["induced_blocks"], dq)
+        dx = self.scene.positions(dq)
+        try:
+            z = self.mobility.drag_action(c["x"], c["t"], c["R"], c["F"], induced, dx, max(rtol, FORCE_RTOL))
+        except ArithmeticError as error:
+            raise RunFailure(f"slender_body: {error} in a Jacobian action at t = {step.t_new:.6g} s") from None
+        return [None] * len(self._compiled) + [z + induced - self.local_product(c["blocks"], dq)]
+
+    def linearisation(self, q, step) -> dict:
+        """The evaluation at (q, step) (cached) with the local drag at the induced air velocity u_air - D F."""
         c = next((c for c in self.cache if c["dt"] == step.dt and np.array_equal(c["q"], q)
                   and np.array_equal(c["q_old"], step.q_old)), None)
         if c is None:
@@ -196,13 +207,44 @@ class SlenderBodyDrag(MatrixFreeTerm):
         if c["induced_blocks"] is None:
             x_old = np.ascontiguousarray(self.scene.positions(step.q_old))
             c["induced_blocks"] = self.local_drag(c["x"], x_old, step.dt, self.u_air - c["DF"], True)
-        induced = self.local_product(c["induced_blocks"], dq)
-        dx = self.scene.positions(dq)
+        return c
+
+    def action_system(self, q, step):
+        """The action with z = dF - J_induced dx as unknowns: (I + R D) z = -R ((dD/dx dx) F + D J_induced dx)."""
+        if not self.has_action:
+            return None
+        c = self.linearisation(q, step)
         try:
-            z = self.mobility.drag_action(c["x"], c["t"], c["R"], c["F"], induced, dx, max(rtol, FORCE_RTOL))
+            self.mobility.near_lu(c["x"], c["t"], c["R"])
         except ArithmeticError as error:
-            raise RunFailure(f"slender_body: {error} in a Jacobian action at t = {step.t_new:.6g} s") from None
-        return [None] * len(self._compiled) + [z + induced - self.local_product(c["blocks"], dq)]
+            raise RunFailure(f"slender_body: {error} at t = {step.t_new:.6g} s") from None
+        return SlenderBodySystem(self, c)
+
+
+class SlenderBodySystem(ActionSystem):
+    """:meth:`SlenderBodyDrag.jacobian_action` with the drag's change beyond the local part, z (n, 3) in N, as
+    unknowns: action = z + (J_induced - J_background) dx, constraint Mobility.action_residual, preconditioned
+    by the near field's LU."""
+
+    def __init__(self, term: SlenderBodyDrag, linearisation: dict):
+        self.term, self.c = term, linearisation
+        self.size = 3 * term.scene.n_nodes
+        self.scale = term.scene.reference_force
+
+    def action(self, dq, z):
+        term, c = self.term, self.c
+        local = term.local_product(c["induced_blocks"], dq) - term.local_product(c["blocks"], dq)
+        return [None] * len(term._compiled) + [z.reshape(-1, 3) + local]
+
+    def constraint(self, dq, z):
+        term, c = self.term, self.c
+        induced = term.local_product(c["induced_blocks"], dq)
+        return term.mobility.action_residual(c["x"], c["t"], c["R"], c["F"], induced, term.scene.positions(dq),
+                                             z.reshape(-1, 3)).ravel()
+
+    def precondition(self, r):
+        c = self.c
+        return self.term.mobility.near_lu(c["x"], c["t"], c["R"]).solve(r)
 
 
 @hookimpl

@@ -1,0 +1,122 @@
+"""Linear solves with the matrix-free terms' own unknowns (``ActionSystem``) beside the displacements.
+
+For an operator J du = S du + sum of the terms' actions, where a term's action is
+action(du, z) with z solving its constraint A z = B du, GMRES runs on (du, z / scale)
+together:
+
+    [ S + E a_du    E a_z ] [ du ]   [ b ]
+    [    -B           A   ] [ z  ] = [ 0 ]
+
+so that each iteration applies A once, instead of an inner solve with A in every
+product of J. The preconditioner is block upper-triangular: z = P_A^-1 r_z (the
+term's ``precondition``), then du = P_S^-1 (r_du - E a_z z) (the caller's, e.g. the
+LU of the assembled part). Terms without a system enter S through their plain
+action.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse.linalg import LinearOperator, gmres
+
+
+class AugmentedSolve:
+    """Solves of J du = b on the free rows ``rows`` of ``assembler`` at (q, step).
+
+    ``systems``: (term, ActionSystem or None) of every matrix-free term
+    (``Assembler.action_systems``); ``sparse(du)`` the product of the
+    assembled part on those rows and ``sparse_solve(r)`` its preconditioner;
+    terms without a system are applied by their ``jacobian_action`` to
+    ``action_rtol``.
+    """
+
+    def __init__(self, assembler, q, step, systems, sparse, sparse_solve, rows, action_rtol=0.0):
+        self.assembler, self.q, self.step = assembler, q, step
+        self.sparse, self.sparse_solve, self.rows = sparse, sparse_solve, np.asarray(rows)
+        self.action_rtol = action_rtol
+        self.systems = [(term, system) for term, system in systems if system is not None]
+        self.plain = [term for term, system in systems if system is None]
+        self.scales = [np.broadcast_to(np.asarray(system.scale, dtype=float), (system.size,))
+                       for _, system in self.systems]
+        self.offsets = np.cumsum([self.rows.size] + [system.size for _, system in self.systems])
+        self.products = 0
+
+    @property
+    def size(self) -> int:
+        return int(self.offsets[-1])
+
+    def displacement(self, du_rows: np.ndarray) -> np.ndarray:
+        du = np.zeros(self.assembler.n_free)
+        du[self.rows] = du_rows
+        return self.assembler.full_displacement(du)
+
+    def split(self, u: np.ndarray) -> tuple[np.ndarray, list]:
+        """(du on the rows, each system's z in its own units) of an augmented vector."""
+        parts = np.split(u, self.offsets[:-1])
+        return parts[0], [part * scale for part, scale in zip(parts[1:], self.scales)]
+
+    def matvec(self, u: np.ndarray) -> np.ndarray:
+        self.products += 1
+        asm, rows = self.assembler, self.rows
+        du_rows, zs = self.split(u)
+        dq = self.displacement(du_rows)
+        top = self.sparse(du_rows)
+        for term in self.plain:
+            top = top + asm.gather_action(term, term.jacobian_action(self.q, self.step, dq,
+                                                                     rtol=self.action_rtol))[rows]
+        constraints = []
+        for (term, system), z, scale in zip(self.systems, zs, self.scales):
+            top = top + asm.gather_action(term, system.action(dq, z))[rows]
+            constraints.append(system.constraint(dq, z) / scale)
+        return np.concatenate([top, *constraints])
+
+    def precondition(self, r: np.ndarray) -> np.ndarray:
+        asm, rows = self.assembler, self.rows
+        parts = np.split(r, self.offsets[:-1])
+        top, zs = parts[0], []
+        zero = np.zeros(asm.scene.ndof)
+        for (term, system), part, scale in zip(self.systems, parts[1:], self.scales):
+            z = system.precondition(part * scale)
+            top = top - asm.gather_action(term, system.action(zero, z))[rows]
+            zs.append(z / scale)
+        return np.concatenate([self.sparse_solve(top), *zs])
+
+    def change(self, other: AugmentedSolve, u: np.ndarray, sparse_change) -> np.ndarray:
+        """(J_other - J_self) u on the augmented space, for ``other`` the same terms at another step.
+
+        ``sparse_change(du)``: the assembled parts' difference on the rows. Only the terms whose action
+        depends on dt (``action_damps``) are applied; the others' actions cancel.
+        """
+        asm, rows = self.assembler, self.rows
+        du_rows, zs = self.split(u)
+        dq = self.displacement(du_rows)
+        top = sparse_change(du_rows)
+        for term in self.plain:
+            if term.action_damps:
+                top = top + (asm.gather_action(term, term.jacobian_action(self.q, other.step, dq, rtol=self.action_rtol))
+                             - asm.gather_action(term, term.jacobian_action(self.q, self.step, dq,
+                                                                            rtol=self.action_rtol)))[rows]
+        constraints = []
+        for (term, mine), (_, theirs), z, scale in zip(self.systems, other.systems, zs, self.scales):
+            if not term.action_damps:
+                constraints.append(np.zeros(mine.size))
+                continue
+            top = top + (asm.gather_action(term, theirs.action(dq, z)) - asm.gather_action(term, mine.action(dq, z)))[rows]
+            constraints.append((theirs.constraint(dq, z) - mine.constraint(dq, z)) / scale)
+        return np.concatenate([top, *constraints])
+
+    def solve(self, b: np.ndarray, rtol: float, restart: int = 100, maxiter: int = 20) -> tuple[np.ndarray, float]:
+        """u with J u = b, and the relative residual reached (0 where GMRES met ``rtol``).
+
+        ``b`` on the rows alone (the constraints' right-hand side zero) gives du on the rows; ``b`` on the
+        whole augmented space gives the whole u.
+        """
+        n = self.size
+        A = LinearOperator((n, n), matvec=self.matvec, dtype=float)
+        M = LinearOperator((n, n), matvec=self.precondition, dtype=float)
+        rhs = np.concatenate([b, np.zeros(n - b.size)])
+        u, info = gmres(A, rhs, rtol=rtol, atol=0.0, restart=restart, maxiter=maxiter, M=M)
+        miss = 0.0
+        if info != 0:
+            miss = float(np.linalg.norm(rhs - A @ u) / max(np.linalg.norm(rhs), np.finfo(float).tiny))
+        return u[: b.size], miss
