@@ -16,16 +16,22 @@ from gossamer import case_from_dict
 from gossamer.testing import perturbed_states, step_context
 
 
-@pytest.mark.parametrize("rows", ["all", "positions"])
-def test_the_augmented_solve_is_the_solve_with_the_whole_jacobian(rows):
+def two_threads():
+    """Two uniformly charged threads of 8 nodes with slender-body drag, Coulomb's far pairs matrix-free."""
     from gossamer.drivers.simulation import Simulation
-    from gossamer.solve.augmented import AugmentedSolve
 
     raw = {"threads": {"count": 2, "nodes": 8, "length": 0.5, "spacing": 5e-3},
            "charge": {"total": 2.5e-9, "distribution": "uniform"},
            "air": {"hydrodynamics": "slender_body"}, "plugins": {"coulomb": {"jacobian": "matrix_free"}},
            "output": {"vtk": False, "progress": 0.0}}
-    sim = Simulation(case_from_dict(raw), None, echo=False)
+    return Simulation(case_from_dict(raw), None, echo=False)
+
+
+@pytest.mark.parametrize("rows", ["all", "positions"])
+def test_the_augmented_solve_is_the_solve_with_the_whole_jacobian(rows):
+    from gossamer.solve.augmented import AugmentedSolve
+
+    sim = two_threads()
     asm, scene = sim.assembler, sim.scene
     assert sorted(t.name for t in asm.action_terms) == ["coulomb", "slender_body"]
     q = perturbed_states(scene, "bent", seed=1)
@@ -52,14 +58,9 @@ def test_the_change_between_two_steps_applies_only_the_terms_that_damp():
     the two steps' whole augmented products: Coulomb's action, which does not depend on dt, is left out and
     cancels there; the slender-body system's action and constraint enter at both steps. Measured: 2.9e-16
     apart, relative (the cancellation's rounding)."""
-    from gossamer.drivers.simulation import Simulation
     from gossamer.solve.augmented import AugmentedSolve
 
-    raw = {"threads": {"count": 2, "nodes": 8, "length": 0.5, "spacing": 5e-3},
-           "charge": {"total": 2.5e-9, "distribution": "uniform"},
-           "air": {"hydrodynamics": "slender_body"}, "plugins": {"coulomb": {"jacobian": "matrix_free"}},
-           "output": {"vtk": False, "progress": 0.0}}
-    sim = Simulation(case_from_dict(raw), None, echo=False)
+    sim = two_threads()
     asm, scene = sim.assembler, sim.scene
     q = perturbed_states(scene, "bent", seed=2)
     first, second = step_context(scene, q, dt=1e-3), step_context(scene, q, dt=5e-4)
