@@ -112,11 +112,14 @@ class AugmentedSolve:
         whole augmented space gives the whole u.
         """
         n = self.size
-        A = LinearOperator((n, n), matvec=self.matvec, dtype=float)
-        M = LinearOperator((n, n), matvec=self.precondition, dtype=float)
+        # Preconditioned from the right, so that GMRES's residual is the system's own: the two blocks'
+        # preconditioners scale their rows differently, and a left-preconditioned residual can reach rtol
+        # while the true one has not.
+        A = LinearOperator((n, n), matvec=lambda y: self.matvec(self.precondition(y)), dtype=float)
         rhs = np.concatenate([b, np.zeros(n - b.size)])
-        u, info = gmres(A, rhs, rtol=rtol, atol=0.0, restart=restart, maxiter=maxiter, M=M)
+        y, info = gmres(A, rhs, rtol=rtol, atol=0.0, restart=restart, maxiter=maxiter)
+        u = self.precondition(y)
         miss = 0.0
         if info != 0:
-            miss = float(np.linalg.norm(rhs - A @ u) / max(np.linalg.norm(rhs), np.finfo(float).tiny))
+            miss = float(np.linalg.norm(rhs - self.matvec(u)) / max(np.linalg.norm(rhs), np.finfo(float).tiny))
         return u[: b.size], miss
