@@ -412,6 +412,7 @@ def test_the_near_field_lu_is_factored_once_per_state(monkeypatch):
     import gossamer_plugins.slender_body.mobility as mob
 
     monkeypatch.setattr(mob, "LU_FRESH_ITERATIONS", 0)
+    monkeypatch.setattr(mob, "STALE_SHARE", 0.0)
     mobility, x, n = filaments(100, 0.001)
     factored = []
     original = mob.Mobility.near_operator
@@ -431,6 +432,67 @@ def test_the_near_field_lu_is_factored_once_per_state(monkeypatch):
     np.testing.assert_allclose(again, alone.drag(x, w + 0.1)[0], rtol=0, atol=1e-10 * np.abs(again).max())
     alone.preconditioner = None
     np.testing.assert_allclose(shifted, alone.drag(moved, w)[0], rtol=0, atol=1e-10 * np.abs(shifted).max())
+
+
+def test_a_reused_lu_is_stale_when_it_needs_more_iterations_per_decade_than_the_fresh_one(monkeypatch):
+    """Where even the LU factored at its own state needs more than LU_FRESH_ITERATIONS, a reused one is kept
+    while it needs at most STALE_SHARE times the fresh one's iterations per decade of rtol: two threads 1 mm
+    apart, the limit lowered to 1 iteration, a slightly moved state keeps the LU (no factorisation) and a
+    state moved by 5 cm needs more and factors afresh."""
+    import gossamer_plugins.slender_body.mobility as mob
+
+    monkeypatch.setattr(mob, "LU_FRESH_ITERATIONS", 1)
+    mobility, x, n = filaments(100, 0.001)
+    factored = []
+    original = mob.Mobility.near_operator
+    monkeypatch.setattr(mob.Mobility, "near_operator",
+                        lambda self, *a, **k: factored.append(1) or original(self, *a, **k))
+    w = np.zeros_like(x)
+    w[:, 2] = 1.0
+    mobility.drag(x, w, rtol=1e-12)
+    assert len(factored) == 1 and mobility.fresh_per_decade * 12 > 1
+    nudged = x.copy()
+    nudged[n:, 0] += 1e-7
+    mobility.drag(nudged, w, rtol=1e-12)
+    assert len(factored) == 1
+    moved = x.copy()
+    moved[n:, 0] += 0.05
+    mobility.drag(moved, w, rtol=1e-12)
+    assert len(factored) == 2
+
+
+def test_a_near_field_lu_that_fills_in_gives_way_to_the_threads_own(monkeypatch):
+    """FILL_LIMIT: where the near field's LU holds more than FILL_LIMIT times its matrix's entries, the LU of
+    the pairs along each thread (and with the hub) serves for RETRY_AFTER factorisations, then the whole
+    near field's is tried again. The drags are the same to the solve's tolerance; with the limit at 0 every
+    near-field LU fills in."""
+    import gossamer_plugins.slender_body.mobility as mob
+
+    mobility, x, n = filaments(100, 0.001)
+    w = np.zeros_like(x)
+    w[:, 2] = 1.0
+    whole = mobility.drag(x, w, rtol=1e-12)[0]
+    P_whole = mobility.preconditioner[0]
+    monkeypatch.setattr(mob, "FILL_LIMIT", 0.0)
+    monkeypatch.setattr(mob, "RETRY_AFTER", 2)
+    kinds = []
+    original = mob.Mobility.near_operator
+    monkeypatch.setattr(mob.Mobility, "near_operator", lambda self, x, t, R, between_threads=True:
+                        kinds.append(between_threads) or original(self, x, t, R, between_threads))
+    own = mob.Mobility.drag(filaments(100, 0.001)[0], x, w, rtol=1e-12)[0]
+    np.testing.assert_allclose(own, whole, rtol=0, atol=1e-10 * np.abs(whole).max())
+    fresh = filaments(100, 0.001)[0]
+    for step in range(4):
+        moved = x.copy()
+        moved[n:, 0] += 1e-5 * (step + 1)
+        fresh.near_lu(moved, fresh.tangents(moved), fresh.resistance(fresh.tangents(moved)))
+    assert kinds[:2] == [True, False]
+    # Each state: the whole near field's (fills in), its own; its own twice; the whole again, its own.
+    assert kinds[2:] == [True, False, False, False, True, False]
+    # Along the threads only: no entry couples the two threads.
+    P_own = fresh.preconditioner[0].tocoo()
+    assert P_own.nnz < P_whole.nnz
+    assert np.all(fresh.chain[P_own.row // 3] == fresh.chain[P_own.col // 3])
 
 
 def bundle(threads: int = 8, nodes: int = 100, spread: float = 1e-4, origin=(100.0, 50.0, 3000.0)):

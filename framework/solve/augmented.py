@@ -8,10 +8,10 @@ together:
     [    -B           A   ] [ z  ] = [ 0 ]
 
 so that each iteration applies A once, instead of an inner solve with A in every
-product of J. The preconditioner is block upper-triangular: z = P_A^-1 r_z (the
-term's ``precondition``), then du = P_S^-1 (r_du - E a_z z) (the caller's, e.g. the
-LU of the assembled part). Terms without a system enter S through their plain
-action.
+product of J. The preconditioner, applied from the right, is block upper-triangular:
+z = P_A^-1 r_z (the term's ``precondition``), then du = P_S^-1 (r_du - E a_z z) (the
+caller's, e.g. the LU of the assembled part). Terms without a system enter S through
+their plain action.
 """
 
 from __future__ import annotations

@@ -43,8 +43,15 @@ EULER_GAMMA = 0.5772156649015329
 # cancellation: any value far below the round-off of positions serves).
 COMPLEX_STEP = 1e-30
 INNER_RESTART = 60
-# A solve that needs more GMRES iterations than this on a reused near-field LU factors a fresh one.
+# A solve that needs more GMRES iterations than this on a reused near-field LU (or, where the fresh LU at its
+# own state needed more, STALE_SHARE times its iterations per decade of rtol) factors a fresh one.
 LU_FRESH_ITERATIONS = 12
+STALE_SHARE = 1.25
+# A near-field LU with more than FILL_LIMIT times the entries of its matrix couples most threads to each other
+# (100 threads in their terminal cone: 7.6 times, 13 s and 54 ms a solve against the threads' own LU's 0.08 s
+# and 3.3 ms, for 24 against 25 iterations); the threads' own LU then serves, RETRY_AFTER factorisations long.
+FILL_LIMIT = 3.0
+RETRY_AFTER = 20
 INNER_RESTARTS = 3   # GMRES cycles of INNER_RESTART iterations at most (past them it stagnates at round-off)
 # Solves that accept this relative error or more sum the point Stokeslets in single precision (2e-7 of the sum).
 SINGLE_RTOL = 1e-6
@@ -188,6 +195,19 @@ class Mobility:
         self.alpha_perp = np.where(on_thread, (2.0 + L) / eight - 1.0 / self.eta_perp, 0.0) / self.dl
         self.alpha_par = np.where(on_thread, 2.0 * L / eight - 1.0 / self.eta_par, 0.0) / self.dl
         self.preconditioner = None   # (P, LU) of near_operator at some earlier state, and that state's x
+        self.fresh_per_decade = 0.0  # GMRES iterations per decade of rtol of the last solve on a fresh LU
+        self.own_threads_left = 0    # factorisations left with the threads' own LU (FILL_LIMIT)
+        self.chain = self.chains()
+
+    def chains(self) -> np.ndarray:
+        """Each node's thread: the first node of its chain (-1 at the hub)."""
+        chain = np.full(self.n, -1, dtype=np.int64)
+        for first in np.flatnonzero(self.on_thread & ((self.prev < 0) | (self.prev == self.hub))):
+            node = first
+            while node >= 0:
+                chain[node] = first
+                node = self.next[node]
+        return chain
 
     def cell_logs(self, s, lo, hi, thread_lo, thread_hi):
         """L_k = Lambda_k + c_k of each thread node (module docstring); 0 at the hub."""
@@ -262,22 +282,28 @@ class Mobility:
         induced = self.near_pairs(x).induced_derivative(x, F, dx)
         return local + induced / (8.0 * math.pi * self.mu)
 
-    def near_operator(self, x, t, R):
+    def near_operator(self, x, t, R, between_threads=True):
         """(P, its sparse LU): P = I + R D_near, D_near = D on the cells and the near pairs only.
 
         The near pairs are what makes I + R D hard for GMRES (the threads of a bundle move as one); the far
         pairs left are smooth, so GMRES preconditioned by it needs a few iterations. P is a preconditioner
         only: it is kept from state to state while GMRES converges fast on it (``solve``).
+        ``between_threads`` False keeps only the pairs along a thread and those with the hub.
         """
         import scipy.sparse as sp
         from scipy.sparse.linalg import splu
 
         near = self.near_pairs(x)
         n, k, j = self.n, near.target, near.source
+        if not between_threads:
+            keep = (self.chain[k] == self.chain[j]) | (self.chain[k] < 0) | (self.chain[j] < 0)
+            k, j, W = k[keep], j[keep], near.W[keep]
+        else:
+            W = near.W
         r = x[k] - x[j]
         dist = np.sqrt(np.sum(r * r, axis=1))
         point = (np.eye(3) / dist[:, None, None] + r[:, :, None] * r[:, None, :] / dist[:, None, None] ** 3)
-        pair = np.matmul(R[k], (point + near.W) / (8.0 * math.pi * self.mu))
+        pair = np.matmul(R[k], (point + W) / (8.0 * math.pi * self.mu))
         diag = (self.alpha_perp[:, None, None] * np.eye(3)
                 + (self.alpha_par - self.alpha_perp)[:, None, None] * t[:, :, None] * t[:, None, :])
         diag = np.eye(3) + np.matmul(R, diag)
@@ -292,16 +318,27 @@ class Mobility:
             raise ArithmeticError(f"the slender-body near field has no LU ({error})") from None
 
     def near_lu(self, x, t, R):
-        """The sparse LU of near_operator at x, factored unless the one kept is of this state."""
+        """The sparse LU of the near field at x, factored unless the one kept is of this state: the whole
+        near field's, or the threads' own where that one fills in (FILL_LIMIT)."""
         if self.preconditioner is None or not np.array_equal(self.preconditioner[2], x):
-            self.preconditioner = (*self.near_operator(x, t, R), x.copy())
+            self.fresh_per_decade = 0.0
+            if self.own_threads_left > 0:
+                self.own_threads_left -= 1
+                P, lu = self.near_operator(x, t, R, between_threads=False)
+            else:
+                P, lu = self.near_operator(x, t, R)
+                if lu.L.nnz + lu.U.nnz > FILL_LIMIT * P.nnz:
+                    self.own_threads_left = RETRY_AFTER
+                    P, lu = self.near_operator(x, t, R, between_threads=False)
+            self.preconditioner = (P, lu, x.copy())
         return self.preconditioner[1]
 
     def solve(self, x, t, R, b, start=None, rtol=1e-13):
         """z with (I + R D) z = b (N), by GMRES from ``start``, right-preconditioned by the near part's LU.
 
         The LU of an earlier state is reused until a solve needs more than LU_FRESH_ITERATIONS
-        iterations, or fails on it (then once more on a fresh one). RFT (D = 0) gives z = b.
+        iterations (or STALE_SHARE times the fresh LU's per decade of rtol, where that is more), or fails
+        on it (then once more on a fresh one). RFT (D = 0) gives z = b.
         """
         if not self.nonlocal_:
             return b.copy()
@@ -328,7 +365,11 @@ class Mobility:
             miss = 0.0
             if info != 0:
                 miss = np.linalg.norm(times(z) - b.ravel()) / max(np.linalg.norm(b), np.finfo(float).tiny)
-            if miss <= 1e3 * rtol and count[0] <= LU_FRESH_ITERATIONS:
+            decades = max(1.0, -math.log10(rtol))
+            if fresh and miss <= 1e3 * rtol:
+                self.fresh_per_decade = count[0] / decades
+            if miss <= 1e3 * rtol and count[0] <= max(LU_FRESH_ITERATIONS,
+                                                       STALE_SHARE * self.fresh_per_decade * decades):
                 return z.reshape(-1, 3)
             if not fresh:        # a stale preconditioner: factor this state's and solve again if need be
                 self.near_lu(x, t, R)
