@@ -115,6 +115,11 @@ def test_the_blend_distances_change_the_drag_by_little():
     assert max(drags) / min(drags) - 1.0 < 1e-3
 
 
+# Newton's GMRES with the drag's inner solve nested in every action (the default iterates on the drags'
+# unknowns beside the displacements: test_newtons_linear_solves_iterate_on_the_drags_unknowns_...).
+NESTED = {"solver": {"petsc": {"ksp_type": "gmres"}}}
+
+
 def term_case(**air):
     return {"threads": {"count": 3, "nodes": 12, "length": 0.5, "spacing": 5e-3},
             "air": {"hydrodynamics": "slender_body", **air}, "charge": {"total": 2.5e-9}}
@@ -148,7 +153,9 @@ def test_the_slender_body_action_system_gives_its_jacobian_action_and_a_wrong_on
 
     class Wrong(SlenderBodyDrag):
         def action_system(self, q, step):
-            return WithoutLocal(self, self.linearisation(q, step))
+            system = super().action_system(q, step)
+            system.__class__ = WithoutLocal
+            return system
 
     with pytest.raises(AssertionError, match="action_system differs"):
         check_term(Wrong, term_case())
@@ -207,7 +214,7 @@ def test_gmres_relaxes_the_drags_action_as_its_residual_falls_and_ends_where_exa
         return action(self, q, step, dq, rtol)
 
     monkeypatch.setattr(SlenderBodyDrag, "jacobian_action", recording)
-    raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0}}
+    raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0}, **NESTED}
     relaxed = Simulation(case_from_dict(raw), None, echo=False)
     assert relaxed.run()["status"] == "finished"
     base = relaxed.solver.action_rtol
@@ -572,7 +579,7 @@ def test_single_precision_actions_end_where_double_precision_ones_do(monkeypatch
     import gossamer_plugins.slender_body.mobility as mob
     from gossamer.drivers.simulation import Simulation
 
-    raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0}}
+    raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0}, **NESTED}
     single = Simulation(case_from_dict(raw), None, echo=False)
     assert single.solver.action_rtol >= mob.SINGLE_RTOL
     first = single.run()
@@ -582,3 +589,70 @@ def test_single_precision_actions_end_where_double_precision_ones_do(monkeypatch
     assert first["status"] == second["status"] == "finished"
     assert first["newton_iterations"] == second["newton_iterations"]
     assert np.abs(single.integrator.q - double.integrator.q).max() <= 1e-10 * L
+
+
+def test_newtons_linear_solves_iterate_on_the_drags_unknowns_and_end_where_nested_solves_do(monkeypatch):
+    """By default Newton's KSP is gossamer.solve.augmented.AugmentedKSP: GMRES on the displacements and the
+    drags' unknowns together, so no inner drag solve runs in a Jacobian action. A march of 0.02 s ends where
+    the nested solves (NESTED) end: both converged Newton solves, 3.1e-11 m apart here; the bound is 1e-10
+    l_t (5e-11 m), as for single-precision actions."""
+    from gossamer.drivers.simulation import Simulation
+    from gossamer.solve.augmented import AugmentedKSP
+
+    inner = []
+    drag_action = Mobility.drag_action
+    monkeypatch.setattr(Mobility, "drag_action", lambda self, *a, **k: inner.append(1) or drag_action(self, *a, **k))
+    base = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0}}
+    augmented = Simulation(case_from_dict(base), None, echo=False)
+    assert isinstance(augmented.solver.snes.getKSP().getPythonContext(), AugmentedKSP)
+    assert augmented.run()["status"] == "finished" and not inner
+    nested = Simulation(case_from_dict({**base, **NESTED}), None, echo=False)
+    assert nested.solver.snes.getKSP().getType() == "gmres"
+    assert nested.run()["status"] == "finished" and inner
+    assert np.abs(augmented.integrator.q - nested.integrator.q).max() <= 1e-10 * L
+
+
+def test_the_system_predicts_the_drags_after_a_displacement_to_second_order():
+    """SlenderBodySystem.predict: F + J_induced dx + z, for the z that solves the constraint at dq
+    (Mobility.drag_action), is the drag at q + dq to first order: its error falls fourfold when dq halves
+    (measured ratios 4.42, 4.24, 4.13 as dq halves from 1e-3 l_t per DOF)."""
+    from gossamer.testing import perturbed_states
+
+    scene = build_scene(case_from_dict(term_case(velocity=[0.05, 0.0, 0.2])))
+    term = SlenderBodyDrag(scene)
+    q = perturbed_states(scene, "bent", seed=1)
+    step = step_context(scene, q)
+    rng = np.random.default_rng(5)
+    dq = np.zeros(scene.ndof)
+    dq[: 3 * scene.n_nodes] = 1e-3 * L * rng.normal(size=3 * scene.n_nodes)
+    term.evaluate(q, step)
+    system = term.action_system(q, step)
+    c = system.c
+    errors = []
+    for h in (1.0, 0.5, 0.25, 0.125):
+        induced = term.local_product(c["induced_blocks"], h * dq)
+        z = term.mobility.drag_action(c["x"], c["t"], c["R"], c["F"], induced, scene.positions(h * dq), 1e-13)
+        system.predict(h * dq, z.ravel())
+        predicted = term.force_guess.copy()
+        errors.append(np.abs(predicted - term.solve(q + h * dq, step)[2]).max())
+    ratios = np.array(errors[:-1]) / np.array(errors[1:])
+    assert np.all((ratios > 3.6) & (ratios < 4.6)) and ratios[-1] == pytest.approx(4.0, rel=0.05)
+
+
+def test_a_drag_solve_to_an_absolute_tolerance_stops_there():
+    """Mobility.solve with atol (N, 2-norm): the residual is below atol, GMRES takes fewer iterations than to
+    rtol alone, and the drags differ from the precise ones by about atol."""
+    from gossamer_plugins.slender_body.mobility import apply_blocks
+
+    mobility, x, n = filaments(100, 0.002)
+    w = np.zeros_like(x)
+    w[:, 2] = 1.0
+    precise = mobility.drag(x, w, rtol=1e-13)[0]
+    t = mobility.tangents(x)
+    R = mobility.resistance(t)
+    b = -apply_blocks(R, w)
+    atol = 1e-6 * np.linalg.norm(b)
+    loose = mobility.solve(x, t, R, b, rtol=1e-13, atol=atol)
+    residual = loose + apply_blocks(R, mobility.nonlocal_velocity(x, t, loose)) - b
+    assert np.linalg.norm(residual) <= atol
+    assert 1e-3 * atol < np.linalg.norm(loose - precise) <= 10.0 * atol

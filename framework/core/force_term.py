@@ -30,6 +30,9 @@ class StepContext:
     dt: float
     q_old: np.ndarray
     v_old: np.ndarray
+    # The error (N, 2-norm over its nodes) a term that solves for its forces may leave in them (0: all it can).
+    # Newton sets a share of its residual tolerance; checkers and output evaluations leave 0.
+    force_atol: float = 0.0
 
     @property
     def t_new(self) -> float:
@@ -130,6 +133,8 @@ class MatrixFreeTerm(ForceTerm):
     action_symmetric: ClassVar[bool] = False
     # Whether the matrix-free part depends on dt (a drag: a velocity derivative / dt), not on the positions only.
     action_damps: ClassVar[bool] = False
+    # Whether action_system hands out a system: Newton's linear solves then iterate on its unknowns too.
+    has_action_system: bool = False
 
     def block_has_jacobian(self, index: int) -> bool:
         """Whether stencil block ``index`` has COO Jacobian values (False: it is applied by the action)."""
@@ -179,8 +184,9 @@ class MatrixFreeTerm(ForceTerm):
         A term whose :meth:`jacobian_action` solves an inner linear system (the
         slender-body drag's mobility) can hand that system out, so that a solver
         iterates on the displacements and the inner unknowns at once instead of
-        nesting one solve in every product (the stability check's shift-invert
-        solves, :mod:`gossamer.solve.augmented`).
+        nesting one solve in every product (Newton's linear solves and the
+        stability check's shift-invert solves, :mod:`gossamer.solve.augmented`).
+        A term that returns one sets ``has_action_system``.
         """
         return None
 
@@ -207,6 +213,10 @@ class ActionSystem:
 
     def precondition(self, r: np.ndarray) -> np.ndarray:
         raise NotImplementedError
+
+    def predict(self, dq: np.ndarray, z: np.ndarray) -> None:
+        """Newton's next iterate is q + dq, and (dq, z) solve the constraint: a term may start its next
+        evaluation from the inner unknowns this predicts (default: nothing)."""
 
 
 def matrix_free(term: ForceTerm) -> bool:

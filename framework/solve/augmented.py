@@ -40,6 +40,8 @@ class AugmentedSolve:
                        for _, system in self.systems]
         self.offsets = np.cumsum([self.rows.size] + [system.size for _, system in self.systems])
         self.products = 0
+        self.iterations = 0      # GMRES iterations of the last solve
+        self.solution = None     # the last solve's whole u (du on the rows, then each system's z / scale)
 
     @property
     def size(self) -> int:
@@ -117,9 +119,64 @@ class AugmentedSolve:
         # while the true one has not.
         A = LinearOperator((n, n), matvec=lambda y: self.matvec(self.precondition(y)), dtype=float)
         rhs = np.concatenate([b, np.zeros(n - b.size)])
-        y, info = gmres(A, rhs, rtol=rtol, atol=0.0, restart=restart, maxiter=maxiter)
+        count = [0]
+        y, info = gmres(A, rhs, rtol=rtol, atol=0.0, restart=restart, maxiter=maxiter,
+                        callback=lambda _: count.__setitem__(0, count[0] + 1), callback_type="pr_norm")
         u = self.precondition(y)
+        self.iterations, self.solution = count[0], u
         miss = 0.0
         if info != 0:
             miss = float(np.linalg.norm(rhs - self.matvec(u)) / max(np.linalg.norm(rhs), np.finfo(float).tiny))
         return u[: b.size], miss
+
+    def predict(self, du_rows: np.ndarray, scale: float = 1.0) -> None:
+        """Hand each system the change ``scale`` times the last solution, for the update ``scale * du_rows``
+        (``ActionSystem.predict``: a start for the term's next evaluation)."""
+        _, zs = self.split(scale * self.solution)
+        dq = self.displacement(scale * du_rows)
+        for (_, system), z in zip(self.systems, zs):
+            system.predict(dq, z)
+
+
+class AugmentedKSP:
+    """PETSc python-KSP context: Newton's linear solve J du = b by :class:`AugmentedSolve`.
+
+    The assembled part is the COO matrix ``J`` (``J.mult``), its preconditioner the KSP's own PC (the LU of
+    the lean or whole COO part, or the ring); GMRES runs to the KSP's rtol within its max_it. After a
+    solve each system is told the change of its unknowns along SNES's update -du
+    (``ActionSystem.predict``), so a term can start its next evaluation there.
+    """
+
+    def __init__(self, assembler, J, linearisation, action_share: float):
+        self.assembler, self.J, self.linearisation = assembler, J, linearisation
+        self.action_share = action_share
+        self.last = None   # the AugmentedSolve of the last solve
+
+    def solve(self, ksp, b, x):
+        from petsc4py import PETSc
+
+        asm = self.assembler
+        q, step = self.linearisation()
+        pc = ksp.getPC()
+        rtol, _, _, max_it = ksp.getTolerances()
+        into, out = b.duplicate(), b.duplicate()
+
+        def apply(operator, r):
+            into.setArray(r)
+            operator(into, out)
+            return out.getArray(readonly=True).copy()
+
+        solve = AugmentedSolve(asm, q, step, asm.action_systems(q, step), lambda du: apply(self.J.mult, du),
+                               lambda r: apply(pc.apply, r), np.arange(asm.n_free),
+                               action_rtol=self.action_share * rtol)
+        du, miss = solve.solve(b.getArray(readonly=True), rtol, restart=max_it, maxiter=1)
+        into.destroy(), out.destroy()
+        x.setArray(du)
+        ksp.setIterationNumber(solve.iterations)
+        Reason = PETSc.KSP.ConvergedReason
+        finite = bool(np.all(np.isfinite(du)))
+        ksp.setConvergedReason(Reason.CONVERGED_RTOL if miss == 0.0 and finite else
+                               Reason.DIVERGED_NANORINF if not finite else Reason.DIVERGED_MAX_IT)
+        if finite:
+            solve.predict(du, -1.0)
+        self.last = solve

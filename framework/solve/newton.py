@@ -31,13 +31,14 @@ cases run one after another do not leak options into each other.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
 from gossamer.core.errors import CaseError
+from gossamer.solve.augmented import AugmentedKSP
 from gossamer.solve.petsc import init_petsc
 
 
@@ -61,6 +62,8 @@ RING_GMRES_CAP = 3.0  # ring: GMRES iterations per Newton system at most, in uni
 # a tenfold growth is the tail of inexact linear solves near the tolerance, not a departure from Newton's
 # basin (benchmarks/thresholds.md).
 DIVERGENCE_FLOOR = 1e-2
+# Forces that a term solves for (StepContext.force_atol) may err by this share of the residual tolerance.
+FORCE_SHARE = 1e-2
 
 
 def flatten_options(table: dict, parent: str = "") -> dict[str, str]:
@@ -156,6 +159,8 @@ class NewtonSolver:
             self.A = PETSc.Mat().createPython([n, n], context=self.operator, comm=comm)
             self.A.setUp()
         self.given = flatten_options(solver_config.get("petsc", {}))
+        # Terms with inner unknowns (ActionSystem): GMRES iterates on them beside the displacements.
+        self.augmented = any(getattr(term, "has_action_system", False) for term in assembler.action_terms)
         keep = assembler.lean_keep if assembler.matrix_free else None
         # COO values of the lean preconditioner, as indices (a take is 3x faster than a mask).
         self.lean_index = None
@@ -294,6 +299,11 @@ class NewtonSolver:
         if self.operator is not None:
             self.action_rtol = ACTION_SHARE * snes.getKSP().getTolerances()[0]
             snes.getKSP().setMonitor(self._krylov_monitor)
+            if self.augmented and "ksp_type" not in self.given and not PETSc.Options().hasName(PREFIX + "ksp_type"):
+                ksp = snes.getKSP()
+                ksp.setType(PETSc.KSP.Type.PYTHON)
+                ksp.setPythonContext(AugmentedKSP(assembler, self.J, lambda: (self.operator.q, self.step),
+                                                  ACTION_SHARE))
         return snes, defaults
 
     def cheapest_ordering(self, rows: np.ndarray, cols: np.ndarray, candidates=ORDERINGS) -> str:
@@ -406,6 +416,7 @@ class NewtonSolver:
 
     def solve(self, guess: np.ndarray, step) -> tuple[np.ndarray, SolveResult]:
         """Solve R(q) = 0 from ``guess`` (full DOF vector); returns the full solution."""
+        step = replace(step, force_atol=FORCE_SHARE * self.ftol * self.assembler.scene.reference_force)
         self.step, self.q_old, self._error, self._cached = step, step.q_old, None, None
         # Relative to the larger of the thread length and the distance flown: round-off grows with |x|.
         positions = step.q_old[self.assembler.scene.position_dof]

@@ -333,8 +333,16 @@ class Mobility:
             self.preconditioner = (P, lu, x.copy())
         return self.preconditioner[1]
 
-    def solve(self, x, t, R, b, start=None, rtol=1e-13):
-        """z with (I + R D) z = b (N), by GMRES from ``start``, right-preconditioned by the near part's LU.
+    def kept_lu(self, x, t, R):
+        """The near field's LU kept from the last drag solve (the state's own or one it still converges on,
+        :meth:`solve`), or this state's where none is kept."""
+        if self.preconditioner is None:
+            return self.near_lu(x, t, R)
+        return self.preconditioner[1]
+
+    def solve(self, x, t, R, b, start=None, rtol=1e-13, atol=0.0):
+        """z with (I + R D) z = b (N), by GMRES from ``start``, right-preconditioned by the near part's LU, to
+        a residual of rtol |b| or atol (N, 2-norm), the larger.
 
         The LU of an earlier state is reused until a solve needs more than LU_FRESH_ITERATIONS
         iterations (or STALE_SHARE times the fresh LU's per decade of rtol, where that is more), or fails
@@ -342,6 +350,7 @@ class Mobility:
         """
         if not self.nonlocal_:
             return b.copy()
+        rtol = max(rtol, atol / max(float(np.linalg.norm(b)), np.finfo(float).tiny))
         single = rtol >= SINGLE_RTOL
 
         def times(z):
@@ -382,14 +391,15 @@ class Mobility:
                                       f"{count[0]} iterations")
             return z.reshape(-1, 3)
 
-    def drag(self, x, w, start=None, rtol=1e-13):
-        """Drag F (n, 3) in N of nodes at x moving at w relative to the air: F = -R (w + D F).
+    def drag(self, x, w, start=None, rtol=1e-13, atol=0.0):
+        """Drag F (n, 3) in N of nodes at x moving at w relative to the air: F = -R (w + D F), to :meth:`solve`'s
+        rtol or atol.
 
         Returns (F, D F, tangents, R).
         """
         t = self.tangents(x)
         R = self.resistance(t)
-        F = self.solve(x, t, R, -apply_blocks(R, w), start, rtol)
+        F = self.solve(x, t, R, -apply_blocks(R, w), start, rtol, atol)
         return F, self.nonlocal_velocity(x, t, F), t, R
 
     def drag_action(self, x, t, R, F, local, dx, rtol=1e-13):

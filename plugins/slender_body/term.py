@@ -96,7 +96,7 @@ class SlenderBodyDrag(MatrixFreeTerm):
                                  self.config["inner"], self.config["outer"], hub=0,
                                  hub_first=1 + n_per * np.arange(n_t), hub_length=scene.voronoi_length[0],
                                  body_drag=self.body_drag, nonlocal_=self.config["nonlocal"])
-        self.has_action = bool(self.config["nonlocal"])
+        self.has_action = self.has_action_system = bool(self.config["nonlocal"])
         self.min_distance = self.config["min_distance"] or MIN_DISTANCE_RADII * radius
         self.node_stencils = scene.node_dofs(np.arange(n))
         self.drag_stencils = [scene.node_dofs(nodes).reshape(len(nodes), -1) for nodes, _, _ in self.blocks]
@@ -138,7 +138,7 @@ class SlenderBodyDrag(MatrixFreeTerm):
                              f"{near.closest_node[k]}'s cell (min_distance {self.min_distance:g} m) at "
                              f"t = {step.t_new:.6g} s. Fix: lower [plugins.slender_body] min_distance, or reduce dt")
         try:
-            F, DF, t, R = self.mobility.drag(x, w, self.force_guess, FORCE_RTOL)
+            F, DF, t, R = self.mobility.drag(x, w, self.force_guess, FORCE_RTOL, step.force_atol)
         except ArithmeticError as error:
             raise RunFailure(f"slender_body: {error} at t = {step.t_new:.6g} s. Fix: reduce dt_max, or set "
                              f"[air] hydrodynamics = \"rft\"") from None
@@ -215,36 +215,46 @@ class SlenderBodyDrag(MatrixFreeTerm):
             return None
         c = self.linearisation(q, step)
         try:
-            self.mobility.near_lu(c["x"], c["t"], c["R"])
+            lu = self.mobility.kept_lu(c["x"], c["t"], c["R"])
         except ArithmeticError as error:
             raise RunFailure(f"slender_body: {error} at t = {step.t_new:.6g} s") from None
-        return SlenderBodySystem(self, c)
+        return SlenderBodySystem(self, c, lu)
 
 
 class SlenderBodySystem(ActionSystem):
     """:meth:`SlenderBodyDrag.jacobian_action` with the drag's change beyond the local part, z (n, 3) in N, as
     unknowns: action = z + (J_induced - J_background) dx, constraint Mobility.action_residual, preconditioned
-    by the near field's LU."""
+    by the near field's LU ``lu`` (Mobility.kept_lu)."""
 
-    def __init__(self, term: SlenderBodyDrag, linearisation: dict):
-        self.term, self.c = term, linearisation
+    def __init__(self, term: SlenderBodyDrag, linearisation: dict, lu):
+        self.term, self.c, self.lu = term, linearisation, lu
         self.size = 3 * term.scene.n_nodes
         self.scale = term.scene.reference_force
+        self.last = (None, None)   # (dq, J_induced dq): a solver asks for action and constraint at one dq
+
+    def induced(self, dq):
+        if self.last[0] is not dq:
+            self.last = (dq, self.term.local_product(self.c["induced_blocks"], dq))
+        return self.last[1]
 
     def action(self, dq, z):
-        term, c = self.term, self.c
-        local = term.local_product(c["induced_blocks"], dq) - term.local_product(c["blocks"], dq)
-        return [None] * len(term._compiled) + [z.reshape(-1, 3) + local]
+        term = self.term
+        block = z.reshape(-1, 3)
+        if dq.any():
+            block = block + self.induced(dq) - term.local_product(self.c["blocks"], dq)
+        return [None] * len(term._compiled) + [block]
 
     def constraint(self, dq, z):
         term, c = self.term, self.c
-        induced = term.local_product(c["induced_blocks"], dq)
-        return term.mobility.action_residual(c["x"], c["t"], c["R"], c["F"], induced, term.scene.positions(dq),
-                                             z.reshape(-1, 3)).ravel()
+        return term.mobility.action_residual(c["x"], c["t"], c["R"], c["F"], self.induced(dq),
+                                             term.scene.positions(dq), z.reshape(-1, 3)).ravel()
 
     def precondition(self, r):
-        c = self.c
-        return self.term.mobility.near_lu(c["x"], c["t"], c["R"]).solve(r)
+        return self.lu.solve(r)
+
+    def predict(self, dq, z):
+        """The drags at q + dq to first order, F + J_induced dx + z: the next evaluation's GMRES starts there."""
+        self.term.force_guess = self.c["F"] + z.reshape(-1, 3) + self.induced(dq)
 
 
 @hookimpl
