@@ -74,3 +74,29 @@ def test_the_change_between_two_steps_applies_only_the_terms_that_damp():
     change = at[0].change(at[1], u, lambda x: (sparse[id(second)] - sparse[id(first)]) @ x)
     assert np.linalg.norm(whole) > 0
     assert np.linalg.norm(change - whole) / np.linalg.norm(whole) < 3e-15
+
+
+def test_a_failure_inside_newtons_augmented_solve_fails_the_solve_and_keeps_its_cause(monkeypatch):
+    """A RunFailure raised by a system inside Newton's linear solve (AugmentedKSP) is not lost in PETSc: the
+    solve stops unconverged with that failure as its error (the step is then rejected, as for a failed
+    evaluation), and the next solve runs again."""
+    from gossamer import RunFailure
+    from gossamer_plugins.slender_body.term import SlenderBodySystem
+
+    sim = two_threads()
+    integ = sim.integrator
+    constraint = SlenderBodySystem.constraint
+    calls = []
+
+    def failing(self, dq, z):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RunFailure("a test failure inside the constraint")
+        return constraint(self, dq, z)
+
+    monkeypatch.setattr(SlenderBodySystem, "constraint", failing)
+    _, result = sim.solver.solve(integ.q.copy(), integ.context(1e-3))
+    assert not result.converged and isinstance(result.error, RunFailure)
+    assert "a test failure" in str(result.error)
+    _, again = sim.solver.solve(integ.q.copy(), integ.context(1e-3))
+    assert again.converged and again.error is None

@@ -17,7 +17,8 @@ their plain action.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse.linalg import LinearOperator, gmres
+
+KSP_PREFIX = "gossamer_augmented_"   # PETSc options of the augmented GMRES (e.g. -gossamer_augmented_ksp_monitor)
 
 
 class AugmentedSolve:
@@ -111,22 +112,44 @@ class AugmentedSolve:
         """u with J u = b, and the relative residual reached (0 where GMRES met ``rtol``).
 
         ``b`` on the rows alone (the constraints' right-hand side zero) gives du on the rows; ``b`` on the
-        whole augmented space gives the whole u.
+        whole augmented space gives the whole u. PETSc's GMRES (options prefix ``gossamer_augmented_``),
+        at most ``maxiter`` cycles of ``restart`` iterations, preconditioned from the right, so that its
+        residual is the system's own: the two blocks' preconditioners scale their rows differently, and a
+        left-preconditioned residual can reach rtol while the true one has not.
         """
-        n = self.size
-        # Preconditioned from the right, so that GMRES's residual is the system's own: the two blocks'
-        # preconditioners scale their rows differently, and a left-preconditioned residual can reach rtol
-        # while the true one has not.
-        A = LinearOperator((n, n), matvec=lambda y: self.matvec(self.precondition(y)), dtype=float)
-        rhs = np.concatenate([b, np.zeros(n - b.size)])
-        count = [0]
-        y, info = gmres(A, rhs, rtol=rtol, atol=0.0, restart=restart, maxiter=maxiter,
-                        callback=lambda _: count.__setitem__(0, count[0] + 1), callback_type="pr_norm")
-        u = self.precondition(y)
-        self.iterations, self.solution = count[0], u
+        from gossamer.solve.petsc import init_petsc
+
+        PETSc = init_petsc()
+        n, comm = self.size, PETSc.COMM_SELF
+        operator, preconditioner = PythonOperator(self.matvec), PythonOperator(self.precondition)
+        A = PETSc.Mat().createPython([n, n], context=operator, comm=comm)
+        A.setUp()
+        ksp = PETSc.KSP().create(comm=comm)
+        ksp.setOptionsPrefix(KSP_PREFIX)
+        ksp.setOperators(A)
+        ksp.setType(PETSc.KSP.Type.GMRES)
+        ksp.setGMRESRestart(restart)
+        ksp.setPCSide(PETSc.PC.Side.RIGHT)
+        ksp.setTolerances(rtol=rtol, atol=0.0, max_it=restart * maxiter)
+        pc = ksp.getPC()
+        pc.setType(PETSc.PC.Type.PYTHON)
+        pc.setPythonContext(preconditioner)
+        ksp.setFromOptions()
+        rhs = PETSc.Vec().createWithArray(np.concatenate([b, np.zeros(n - b.size)]), comm=comm)
+        solution = rhs.duplicate()
+        ksp.solve(rhs, solution)
+        error = operator.error or preconditioner.error
+        u = solution.getArray(readonly=True).copy()
+        self.iterations, self.solution = ksp.getIterationNumber(), u
         miss = 0.0
-        if info != 0:
-            miss = float(np.linalg.norm(rhs - self.matvec(u)) / max(np.linalg.norm(rhs), np.finfo(float).tiny))
+        if ksp.getConvergedReason() <= 0 and error is None:
+            r = rhs.getArray(readonly=True)
+            miss = float(np.linalg.norm(r - self.matvec(u)) / max(np.linalg.norm(r), np.finfo(float).tiny))
+            miss = miss if np.isfinite(miss) else np.inf
+        for obj in (ksp, A, rhs, solution):
+            obj.destroy()
+        if error is not None:
+            raise error
         return u[: b.size], miss
 
     def predict(self, du_rows: np.ndarray, scale: float = 1.0) -> None:
@@ -138,6 +161,28 @@ class AugmentedSolve:
             system.predict(dq, z)
 
 
+class PythonOperator:
+    """PETSc python-Mat and python-PC context: y = apply(x) on numpy arrays. An exception inside is kept
+    (``error``) and the output set to NaN, so the solve stops and the caller re-raises it as it was."""
+
+    def __init__(self, apply):
+        self.apply_array = apply
+        self.error = None
+
+    def mult(self, mat, x, y):
+        self.apply(None, x, y)
+
+    def apply(self, pc, x, y):
+        if self.error is not None:
+            y.set(np.nan)
+            return
+        try:
+            y.setArray(self.apply_array(x.getArray(readonly=True)))
+        except Exception as error:
+            self.error = error
+            y.set(np.nan)
+
+
 class AugmentedKSP:
     """PETSc python-KSP context: Newton's linear solve J du = b by :class:`AugmentedSolve`.
 
@@ -147,14 +192,34 @@ class AugmentedKSP:
     (``ActionSystem.predict``), so a term can start its next evaluation there.
     """
 
-    def __init__(self, assembler, J, linearisation, action_share: float):
+    def __init__(self, assembler, J, linearisation, action_share: float, on_error):
         self.assembler, self.J, self.linearisation = assembler, J, linearisation
         self.action_share = action_share
+        self.on_error = on_error   # called with an exception raised inside a solve (the solve then fails)
         self.last = None   # the AugmentedSolve of the last solve
 
     def solve(self, ksp, b, x):
         from petsc4py import PETSc
 
+        Reason = PETSc.KSP.ConvergedReason
+        try:
+            solve, du, miss = self.augmented_solve(ksp, b)
+        except Exception as error:
+            self.on_error(error)
+            x.set(np.nan)
+            ksp.setConvergedReason(Reason.DIVERGED_NANORINF)
+            return
+        x.setArray(du)
+        ksp.setIterationNumber(solve.iterations)
+        finite = bool(np.all(np.isfinite(du)))
+        ksp.setConvergedReason(Reason.CONVERGED_RTOL if miss == 0.0 and finite else
+                               Reason.DIVERGED_NANORINF if not finite else Reason.DIVERGED_MAX_IT)
+        if finite:
+            solve.predict(du, -1.0)
+        self.last = solve
+
+    def augmented_solve(self, ksp, b):
+        """(the AugmentedSolve, du, its miss) for J du = b at the current linearisation."""
         asm = self.assembler
         q, step = self.linearisation()
         pc = ksp.getPC()
@@ -169,14 +234,8 @@ class AugmentedKSP:
         solve = AugmentedSolve(asm, q, step, asm.action_systems(q, step), lambda du: apply(self.J.mult, du),
                                lambda r: apply(pc.apply, r), np.arange(asm.n_free),
                                action_rtol=self.action_share * rtol)
-        du, miss = solve.solve(b.getArray(readonly=True), rtol, restart=max_it, maxiter=1)
-        into.destroy(), out.destroy()
-        x.setArray(du)
-        ksp.setIterationNumber(solve.iterations)
-        Reason = PETSc.KSP.ConvergedReason
-        finite = bool(np.all(np.isfinite(du)))
-        ksp.setConvergedReason(Reason.CONVERGED_RTOL if miss == 0.0 and finite else
-                               Reason.DIVERGED_NANORINF if not finite else Reason.DIVERGED_MAX_IT)
-        if finite:
-            solve.predict(du, -1.0)
-        self.last = solve
+        try:
+            du, miss = solve.solve(b.getArray(readonly=True), rtol, restart=max_it, maxiter=1)
+        finally:
+            into.destroy(), out.destroy()
+        return solve, du, miss

@@ -303,7 +303,7 @@ class NewtonSolver:
                 ksp = snes.getKSP()
                 ksp.setType(PETSc.KSP.Type.PYTHON)
                 ksp.setPythonContext(AugmentedKSP(assembler, self.J, lambda: (self.operator.q, self.step),
-                                                  ACTION_SHARE))
+                                                  ACTION_SHARE, self.keep_error))
         return snes, defaults
 
     def cheapest_ordering(self, rows: np.ndarray, cols: np.ndarray, candidates=ORDERINGS) -> str:
@@ -369,6 +369,10 @@ class NewtonSolver:
         elif self.lean_active:
             self.P_lean.setValuesCOO(values.take(self.lean_index), addv=insert)
             self.P_lean.assemble()
+
+    def keep_error(self, error: Exception) -> None:
+        """Keep the first exception raised inside a solve for solve()'s result (the solve then stops)."""
+        self._error = self._error or error
 
     def _krylov_monitor(self, ksp, it, rnorm):
         """Keep GMRES's first and latest residual norms of the current linear solve (relaxed_action_rtol)."""
