@@ -656,3 +656,29 @@ def test_a_drag_solve_to_an_absolute_tolerance_stops_there():
     residual = loose + apply_blocks(R, mobility.nonlocal_velocity(x, t, loose)) - b
     assert np.linalg.norm(residual) <= atol
     assert 1e-3 * atol < np.linalg.norm(loose - precise) <= 10.0 * atol
+
+
+def test_newtons_systems_keep_the_near_field_lu_until_a_solve_on_it_needs_more_iterations():
+    """action_system preconditions with the LU the drag solves keep (Mobility.kept_lu); once a solve on a
+    kept LU of another state has needed more than LU_FRESH_ITERATIONS preconditioner applications (or
+    STALE_SHARE times those of the last solve on a fresh one), the next system factors its state's own."""
+    from gossamer.testing import perturbed_states
+    from gossamer_plugins.slender_body.mobility import LU_FRESH_ITERATIONS
+
+    scene = build_scene(case_from_dict(term_case()))
+    term = SlenderBodyDrag(scene)
+    q0 = perturbed_states(scene, "bent", seed=2)
+    step = step_context(scene, q0)
+    first = term.action_system(q0, step)
+    assert first.fresh
+    first.applications = 5
+    q1 = q0.copy()
+    q1[: 3 * scene.n_nodes] += 1e-6 * L
+    kept = term.action_system(q1, step)
+    assert not kept.fresh and kept.lu is first.lu and term.fresh_applications == 5
+    kept.applications = LU_FRESH_ITERATIONS          # within the rule: kept again
+    again = term.action_system(q1, step)
+    assert not again.fresh and again.lu is first.lu
+    again.applications = LU_FRESH_ITERATIONS + 1     # beyond: this state's own
+    fresh = term.action_system(q1, step)
+    assert fresh.fresh and fresh.lu is not first.lu

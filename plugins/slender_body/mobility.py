@@ -333,12 +333,12 @@ class Mobility:
             self.preconditioner = (P, lu, x.copy())
         return self.preconditioner[1]
 
-    def kept_lu(self, x, t, R):
-        """The near field's LU kept from the last drag solve (the state's own or one it still converges on,
-        :meth:`solve`), or this state's where none is kept."""
-        if self.preconditioner is None:
-            return self.near_lu(x, t, R)
-        return self.preconditioner[1]
+    def kept_lu(self, x, t, R, fresh=False):
+        """(LU, whether it is this state's): the near field's LU kept from the last drag solve (this state's or
+        one that solve still converges on, :meth:`solve`), or this state's where none is kept or ``fresh``."""
+        if fresh or self.preconditioner is None:
+            self.near_lu(x, t, R)
+        return self.preconditioner[1], bool(np.array_equal(self.preconditioner[2], x))
 
     def solve(self, x, t, R, b, start=None, rtol=1e-13, atol=0.0):
         """z with (I + R D) z = b (N), by GMRES from ``start``, right-preconditioned by the near part's LU, to

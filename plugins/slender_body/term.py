@@ -23,7 +23,7 @@ import numpy as np
 from gossamer import ActionSystem, CaseError, Key, MatrixFreeTerm, RunFailure, hookimpl
 from gossamer.core.case import at_least, non_negative
 from gossamer_plugins.rft.term import drag_blocks
-from gossamer_plugins.slender_body.mobility import Mobility, apply_blocks
+from gossamer_plugins.slender_body.mobility import LU_FRESH_ITERATIONS, STALE_SHARE, Mobility, apply_blocks
 from gossamer_plugins.stokes_drag import stokes_coefficient
 
 # The cells must be long against the radius for a thread to be slender on the scale of its nodes.
@@ -102,6 +102,8 @@ class SlenderBodyDrag(MatrixFreeTerm):
         self.drag_stencils = [scene.node_dofs(nodes).reshape(len(nodes), -1) for nodes, _, _ in self.blocks]
         self.force_guess = None
         self.cache = []
+        self.last_system = None        # the last action_system handed out
+        self.fresh_applications = 0    # its preconditioner's applications where its LU was fresh
         x0 = scene.positions(scene.q0)
         if self.has_action:
             near = self.mobility.near_pairs(x0)
@@ -214,11 +216,19 @@ class SlenderBodyDrag(MatrixFreeTerm):
         if not self.has_action:
             return None
         c = self.linearisation(q, step)
+        last = self.last_system
+        if last is not None and last.fresh:
+            self.fresh_applications = last.applications
+        # The kept near-field LU (the last drag solve's) while the last system's solve on it needed at most
+        # STALE_SHARE times the iterations of the last one on a fresh LU (or LU_FRESH_ITERATIONS).
+        stale = last is not None and not last.fresh and last.applications > max(
+            LU_FRESH_ITERATIONS, STALE_SHARE * self.fresh_applications)
         try:
-            lu = self.mobility.kept_lu(c["x"], c["t"], c["R"])
+            lu, fresh = self.mobility.kept_lu(c["x"], c["t"], c["R"], fresh=stale)
         except ArithmeticError as error:
             raise RunFailure(f"slender_body: {error} at t = {step.t_new:.6g} s") from None
-        return SlenderBodySystem(self, c, lu)
+        self.last_system = SlenderBodySystem(self, c, lu, fresh)
+        return self.last_system
 
 
 class SlenderBodySystem(ActionSystem):
@@ -226,8 +236,10 @@ class SlenderBodySystem(ActionSystem):
     unknowns: action = z + (J_induced - J_background) dx, constraint Mobility.action_residual, preconditioned
     by the near field's LU ``lu`` (Mobility.kept_lu)."""
 
-    def __init__(self, term: SlenderBodyDrag, linearisation: dict, lu):
+    def __init__(self, term: SlenderBodyDrag, linearisation: dict, lu, fresh: bool):
         self.term, self.c, self.lu = term, linearisation, lu
+        self.fresh = fresh        # lu is the near field's at this state
+        self.applications = 0     # of the preconditioner: the GMRES iterations of a solve, and one
         self.size = 3 * term.scene.n_nodes
         self.scale = term.scene.reference_force
         self.last = (None, None)   # (dq, J_induced dq): a solver asks for action and constraint at one dq
@@ -250,6 +262,7 @@ class SlenderBodySystem(ActionSystem):
                                              term.scene.positions(dq), z.reshape(-1, 3)).ravel()
 
     def precondition(self, r):
+        self.applications += 1
         return self.lu.solve(r)
 
     def predict(self, dq, z):
