@@ -135,6 +135,9 @@ class MatrixFreeTerm(ForceTerm):
     action_damps: ClassVar[bool] = False
     # Whether action_system hands out a system: Newton's linear solves then iterate on its unknowns too.
     has_action_system: bool = False
+    # Unknowns of the term's own that Newton solves for beside the displacements (the mixed formulation;
+    # inner_unknowns, set_inner_unknowns, inner_residual): how many (0: none).
+    inner_size: int = 0
 
     def block_has_jacobian(self, index: int) -> bool:
         """Whether stencil block ``index`` has COO Jacobian values (False: it is applied by the action)."""
@@ -191,6 +194,21 @@ class MatrixFreeTerm(ForceTerm):
         return None
 
 
+    def inner_unknowns(self, q: np.ndarray, step: StepContext) -> np.ndarray:
+        """A start for the term's inner unknowns at (q, step) (``inner_size``, in units of the reference force)."""
+        raise NotImplementedError
+
+    def set_inner_unknowns(self, values: np.ndarray | None) -> None:
+        """Evaluate with these inner unknowns until called with None (then the term solves for them itself)."""
+        raise NotImplementedError
+
+    def inner_residual(self, q: np.ndarray, step: StepContext) -> np.ndarray:
+        """The equations of the given inner unknowns at q (``inner_size``, in units of the reference force):
+        zero where they are the ones the term would solve for. Their linearisation is the action system's
+        constraint, with the unknowns' change :meth:`ActionSystem.unknowns_change`."""
+        raise NotImplementedError
+
+
 class ActionSystem:
     """A matrix-free Jacobian action written with auxiliary unknowns z: for a full DOF displacement dq,
 
@@ -212,6 +230,10 @@ class ActionSystem:
         raise NotImplementedError
 
     def precondition(self, r: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def unknowns_change(self, dq: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """The change of the term's inner unknowns (``MatrixFreeTerm.inner_size``) along (dq, z)."""
         raise NotImplementedError
 
     def predict(self, dq: np.ndarray, z: np.ndarray) -> None:

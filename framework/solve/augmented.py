@@ -187,23 +187,55 @@ class AugmentedKSP:
     """PETSc python-KSP context: Newton's linear solve J du = b by :class:`AugmentedSolve`.
 
     The assembled part is the COO matrix ``J`` (``J.mult``), its preconditioner the KSP's own PC (the LU of
-    the lean or whole COO part, or the ring); GMRES runs to the KSP's rtol within its max_it. After a
-    solve each system is told the change of its unknowns along SNES's update -du
-    (``ActionSystem.predict``), so a term can start its next evaluation there.
+    the lean or whole COO part, or the ring); GMRES runs to the KSP's rtol within its max_it. With
+    ``inner`` (:class:`gossamer.solve.mixed.InnerUnknowns`) Newton's vector carries the terms' inner
+    unknowns after the displacements and b their equations; the PC then acts on both (identity on the
+    inner rows). Without, each system is told the change of its unknowns along SNES's update -du after a
+    solve (``ActionSystem.predict``), so a term can start its next evaluation there.
     """
 
-    def __init__(self, assembler, J, linearisation, action_share: float, on_error):
+    def __init__(self, assembler, J, linearisation, action_share: float, on_error, inner=None):
         self.assembler, self.J, self.linearisation = assembler, J, linearisation
         self.action_share = action_share
         self.on_error = on_error   # called with an exception raised inside a solve (the solve then fails)
-        self.last = None   # the AugmentedSolve of the last solve
+        self.inner = inner
+        self.pc = None
+        self.current = None        # the AugmentedSolve at the current linearisation
+        self.rtol = 0.0
+
+    def solve_at(self):
+        """The AugmentedSolve at the current linearisation (built once per linearisation)."""
+        q, step = self.linearisation()
+        solve = self.current
+        if solve is None or solve.q is not q or solve.step is not step:
+            asm = self.assembler
+            n = asm.n_free
+            m = 0 if self.inner is None else self.inner.size
+            vectors = {}
+
+            def apply(operator, r, size):
+                if size not in vectors:
+                    from petsc4py import PETSc
+                    vectors[size] = (PETSc.Vec().createSeq(size, comm=PETSc.COMM_SELF),
+                                     PETSc.Vec().createSeq(size, comm=PETSc.COMM_SELF))
+                into, out = vectors[size]
+                into.setArray(r)
+                operator(into, out)
+                return out.getArray(readonly=True)[:n].copy()
+
+            solve = AugmentedSolve(asm, q, step, asm.action_systems(q, step),
+                                   lambda du: apply(self.J.mult, du, n),
+                                   lambda r: apply(self.pc.apply, np.concatenate([r, np.zeros(m)]), n + m),
+                                   np.arange(n), action_rtol=self.action_share * self.rtol)
+            self.current = solve
+        return solve
 
     def solve(self, ksp, b, x):
         from petsc4py import PETSc
 
         Reason = PETSc.KSP.ConvergedReason
         try:
-            solve, du, miss = self.augmented_solve(ksp, b)
+            solve, du, miss = self.augmented_solve(ksp, b.getArray(readonly=True))
         except Exception as error:
             self.on_error(error)
             x.set(np.nan)
@@ -214,28 +246,18 @@ class AugmentedKSP:
         finite = bool(np.all(np.isfinite(du)))
         ksp.setConvergedReason(Reason.CONVERGED_RTOL if miss == 0.0 and finite else
                                Reason.DIVERGED_NANORINF if not finite else Reason.DIVERGED_MAX_IT)
-        if finite:
+        if finite and self.inner is None:
             solve.predict(du, -1.0)
-        self.last = solve
 
-    def augmented_solve(self, ksp, b):
-        """(the AugmentedSolve, du, its miss) for J du = b at the current linearisation."""
-        asm = self.assembler
-        q, step = self.linearisation()
-        pc = ksp.getPC()
+    def augmented_solve(self, ksp, b: np.ndarray):
+        """(the AugmentedSolve, Newton's update, its miss) for J du = b at the current linearisation."""
+        self.pc = ksp.getPC()
         rtol, _, _, max_it = ksp.getTolerances()
-        into, out = b.duplicate(), b.duplicate()
-
-        def apply(operator, r):
-            into.setArray(r)
-            operator(into, out)
-            return out.getArray(readonly=True).copy()
-
-        solve = AugmentedSolve(asm, q, step, asm.action_systems(q, step), lambda du: apply(self.J.mult, du),
-                               lambda r: apply(pc.apply, r), np.arange(asm.n_free),
-                               action_rtol=self.action_share * rtol)
-        try:
-            du, miss = solve.solve(b.getArray(readonly=True), rtol, restart=max_it, maxiter=1)
-        finally:
-            into.destroy(), out.destroy()
-        return solve, du, miss
+        self.rtol = rtol
+        solve = self.solve_at()
+        solve.action_rtol = self.action_share * rtol
+        if self.inner is None:
+            du, miss = solve.solve(b, rtol, restart=max_it, maxiter=1)
+            return solve, du, miss
+        u, miss = solve.solve(self.inner.rows_to_augmented(solve, b), rtol, restart=max_it, maxiter=1)
+        return solve, self.inner.from_augmented(solve, u), miss

@@ -23,6 +23,13 @@ good at the first solve whose GMRES fails on it (at most 3
 ``RING_MAX_LINEAR`` iterations per Newton system) or needs more than
 ``RING_MAX_LINEAR`` iterations per Newton iteration.
 
+Where a matrix-free term writes its action as a linear system of its own (``ActionSystem``), Newton's KSP
+iterates on the displacements and that system's unknowns together (``gossamer.solve.augmented.AugmentedKSP``),
+preconditioned by the PC above; where the term also takes inner unknowns (``inner_size``, the slender-body
+drags), they join Newton's vector after the free DOFs and their equations its function (the mixed
+formulation, ``gossamer.solve.mixed``), and the PC's matrix gets an identity on their rows. A case that
+sets ``ksp_type`` gets the plain KSP, with the terms' actions inside its products.
+
 PETSc options come from ``[solver.petsc]`` (nested tables are joined with
 ``_``) and from the command line under the prefix ``gossamer_``; the command
 line wins, and case options are removed from the database after each use so
@@ -39,6 +46,7 @@ import scipy.sparse.linalg as sla
 
 from gossamer.core.errors import CaseError
 from gossamer.solve.augmented import AugmentedKSP
+from gossamer.solve.mixed import InnerUnknowns, MixedOperator
 from gossamer.solve.petsc import init_petsc
 
 
@@ -64,6 +72,8 @@ RING_GMRES_CAP = 3.0  # ring: GMRES iterations per Newton system at most, in uni
 DIVERGENCE_FLOOR = 1e-2
 # Forces that a term solves for (StepContext.force_atol) may err by this share of the residual tolerance.
 FORCE_SHARE = 1e-2
+# Terms' inner unknowns (MatrixFreeTerm.inner_size) join Newton's (the mixed formulation, gossamer.solve.mixed).
+INNER_UNKNOWNS = True
 
 
 def flatten_options(table: dict, parent: str = "") -> dict[str, str]:
@@ -145,9 +155,19 @@ class NewtonSolver:
         PETSc = self.PETSc
         n = assembler.n_free
         comm = PETSc.COMM_SELF
-        self.x = PETSc.Vec().createSeq(n, comm=comm)
-        self.f = PETSc.Vec().createSeq(n, comm=comm)
+        self.given = flatten_options(solver_config.get("petsc", {}))
+        # Terms with an ActionSystem: GMRES iterates on its unknowns beside the displacements (unless the
+        # case chooses a KSP), and where they take inner unknowns Newton solves for those too (mixed).
+        self.augmented = (any(term.has_action_system for term in assembler.action_terms)
+                          and "ksp_type" not in self.given and not PETSc.Options().hasName(PREFIX + "ksp_type"))
+        self.inner = InnerUnknowns(assembler) if (self.augmented and INNER_UNKNOWNS
+                                                  and InnerUnknowns.apply_to(assembler)) else None
+        size = n + (self.inner.size if self.inner else 0)
+        self.x = PETSc.Vec().createSeq(size, comm=comm)
+        self.f = PETSc.Vec().createSeq(size, comm=comm)
         self.J = self.coo_matrix(assembler.coo_rows, assembler.coo_cols)
+        self.extended = {}   # mixed: id of an n_free COO matrix -> (that matrix with an identity on the inner rows, it)
+        self.extend(self.J, assembler.coo_rows, assembler.coo_cols)
         self.operator = None
         self.action_rtol = 0.0
         self.krylov_first = self.krylov_last = 0.0
@@ -156,11 +176,13 @@ class NewtonSolver:
             # Newton-Krylov: the operator is the COO part plus the terms' matrix-free action,
             # the preconditioner the COO part alone (or its lean share).
             self.operator = JacobianOperator(self)
-            self.A = PETSc.Mat().createPython([n, n], context=self.operator, comm=comm)
+            context = self.operator
+            if self.inner:
+                self.mixed_context = AugmentedKSP(assembler, self.J, self.linearisation, ACTION_SHARE,
+                                                  self.keep_error, self.inner)
+                context = MixedOperator(self.inner, self.mixed_context.solve_at)
+            self.A = PETSc.Mat().createPython([size, size], context=context, comm=comm)
             self.A.setUp()
-        self.given = flatten_options(solver_config.get("petsc", {}))
-        # Terms with inner unknowns (ActionSystem): GMRES iterates on them beside the displacements.
-        self.augmented = any(getattr(term, "has_action_system", False) for term in assembler.action_terms)
         keep = assembler.lean_keep if assembler.matrix_free else None
         # COO values of the lean preconditioner, as indices (a take is 3x faster than a mask).
         self.lean_index = None
@@ -186,6 +208,7 @@ class NewtonSolver:
                     self.lean_lu = None
             if self.lean_lu is None:
                 self.P_lean = self.coo_matrix(rows, cols)
+                self.extend(self.P_lean, rows, cols)
         self.fallback = solver_config["fallback"]
         self.fallback_max_cost = FALLBACK_MAX_COST
         self.factor_work = {}  # "lean"/"full": counted LU multiply-adds of the ordering taken (if counted)
@@ -232,9 +255,20 @@ class NewtonSolver:
             self.snes_full, self.options_full = self.build_snes(self.J)
         return self.snes_full, self.options_full
 
-    def coo_matrix(self, rows: np.ndarray, cols: np.ndarray):
+    def linearisation(self):
+        """(q, step) of the current Jacobian."""
+        return self.operator.q, self.step
+
+    def extend(self, M, rows: np.ndarray, cols: np.ndarray) -> None:
+        """Mixed: the COO matrix M of the free DOFs with an identity on the inner rows, as SNES's Pmat."""
+        if self.inner:
+            inner = np.arange(self.assembler.n_free, self.assembler.n_free + self.inner.size)
+            self.extended[id(M)] = (self.coo_matrix(np.concatenate([rows, inner]), np.concatenate([cols, inner]),
+                                                    self.assembler.n_free + self.inner.size), M)
+
+    def coo_matrix(self, rows: np.ndarray, cols: np.ndarray, size: int | None = None):
         """An AIJ matrix with the fixed COO pattern (rows, cols) of the free DOFs."""
-        PETSc, n = self.PETSc, self.assembler.n_free
+        PETSc, n = self.PETSc, size or self.assembler.n_free
         M = PETSc.Mat().create(comm=PETSc.COMM_SELF)
         M.setSizes([n, n])
         M.setType(PETSc.Mat.Type.AIJ)
@@ -253,7 +287,7 @@ class NewtonSolver:
         snes = PETSc.SNES().create(comm=PETSc.COMM_SELF)
         snes.setOptionsPrefix(PREFIX)
         snes.setFunction(self._function, self.f)
-        snes.setJacobian(self._jacobian, self.A, P)
+        snes.setJacobian(self._jacobian, self.A, self.extended.get(id(P), (P,))[0])
         snes.setConvergenceTest(self._converged)
         defaults = {
             "snes_type": "newtonls",
@@ -295,15 +329,19 @@ class NewtonSolver:
             pc = snes.getKSP().getPC()
             pc.setType(PETSc.PC.Type.PYTHON)
             # The ring is looked up per call: leave_ring() frees it.
-            pc.setPythonContext(SolveContext((lambda r: self.ring.solve(r)) if ring else self.lean_lu.solve))
+            solve = (lambda r: self.ring.solve(r)) if ring else self.lean_lu.solve
+            if self.inner:      # the identity on the inner rows
+                n = assembler.n_free
+                solve = (lambda r, top=solve: np.concatenate([top(r[:n]), r[n:]]))
+            pc.setPythonContext(SolveContext(solve))
         if self.operator is not None:
             self.action_rtol = ACTION_SHARE * snes.getKSP().getTolerances()[0]
             snes.getKSP().setMonitor(self._krylov_monitor)
-            if self.augmented and "ksp_type" not in self.given and not PETSc.Options().hasName(PREFIX + "ksp_type"):
+            if self.augmented:
                 ksp = snes.getKSP()
                 ksp.setType(PETSc.KSP.Type.PYTHON)
-                ksp.setPythonContext(AugmentedKSP(assembler, self.J, lambda: (self.operator.q, self.step),
-                                                  ACTION_SHARE, self.keep_error))
+                ksp.setPythonContext(AugmentedKSP(assembler, self.J, self.linearisation, ACTION_SHARE,
+                                                  self.keep_error, self.inner))
         return snes, defaults
 
     def cheapest_ordering(self, rows: np.ndarray, cols: np.ndarray, candidates=ORDERINGS) -> str:
@@ -331,35 +369,41 @@ class NewtonSolver:
 
     def _function(self, snes, x, f):
         try:
-            u = x.getArray(readonly=True)
-            q = self.assembler.full_state(u, self.q_old)
+            state = x.getArray(readonly=True)
+            q = self.at(state)
             if self.fused:
                 residual, values = self.assembler.residual_and_jacobian(q, self.step)
-                self._cached = (u.copy(), values)
+                self._cached = (state.copy(), values)
             else:
                 residual = self.assembler.residual(q, self.step)
+            if self.inner:
+                residual = np.concatenate([residual, self.inner.residual(q, self.step)])
             f.setArray(residual)
         except Exception as error:  # handed back to solve(); the NaN residual stops SNES
             self._error = self._error or error
             f.set(np.nan)
 
+    def at(self, state: np.ndarray) -> np.ndarray:
+        """The full DOF vector of Newton's vector ``state``; mixed: its inner unknowns given to their terms."""
+        n = self.assembler.n_free
+        if self.inner:
+            self.inner.give(state[n:])
+        return self.assembler.full_state(state[:n], self.q_old)
+
     def _jacobian(self, snes, x, A, P):
         """Fill the COO matrix (the operator's sparse part) and, while lean, the lean preconditioner."""
         try:
-            u = x.getArray(readonly=True)
-            if self._cached is not None and np.array_equal(self._cached[0], u):
+            state = x.getArray(readonly=True)
+            if self._cached is not None and np.array_equal(self._cached[0], state):
                 values = self._cached[1]
             else:
-                q = self.assembler.full_state(u, self.q_old)
-                _, values = self.assembler.residual_and_jacobian(q, self.step)
+                _, values = self.assembler.residual_and_jacobian(self.at(state), self.step)
         except Exception as error:
             self._error = self._error or error
             values = np.full(self.assembler.n_values, np.nan)
-        insert = self.PETSc.InsertMode.INSERT_VALUES
-        self.J.setValuesCOO(values, addv=insert)
-        self.J.assemble()
+        self.set_values(self.J, values)
         if self.operator is not None:
-            self.operator.linearise_at(x.getArray(readonly=True))
+            self.operator.linearise_at(x.getArray(readonly=True)[: self.assembler.n_free])
             A.assemble()
         if self.ring_active:
             self.ring.build(values, self.operator.q)
@@ -367,8 +411,17 @@ class NewtonSolver:
             # A failed factorisation solves to NaN: GMRES fails, and the solve falls back or the step is rejected.
             self.lean_lu_failed |= not self.lean_lu.factor(values)
         elif self.lean_active:
-            self.P_lean.setValuesCOO(values.take(self.lean_index), addv=insert)
-            self.P_lean.assemble()
+            self.set_values(self.P_lean, values.take(self.lean_index))
+
+    def set_values(self, M, values: np.ndarray) -> None:
+        """COO values into M, and (mixed) into its extension with the identity on the inner rows."""
+        insert = self.PETSc.InsertMode.INSERT_VALUES
+        M.setValuesCOO(values, addv=insert)
+        M.assemble()
+        if id(M) in self.extended:
+            extended = self.extended[id(M)][0]
+            extended.setValuesCOO(np.concatenate([values, np.ones(self.inner.size)]), addv=insert)
+            extended.assemble()
 
     def keep_error(self, error: Exception) -> None:
         """Keep the first exception raised inside a solve for solve()'s result (the solve then stops)."""
@@ -404,7 +457,7 @@ class NewtonSolver:
         if residual <= self.ftol:
             return Reason.CONVERGED_FNORM_ABS
         if it > 0:
-            update = snes.getSolutionUpdate().norm(self.PETSc.NormType.INFINITY)
+            update = np.abs(snes.getSolutionUpdate().getArray(readonly=True)[: self.assembler.n_free]).max()
             if update <= self.stol_now:
                 return Reason.CONVERGED_SNORM_RELATIVE
         if it >= self.max_iterations:
@@ -425,8 +478,7 @@ class NewtonSolver:
         # Relative to the larger of the thread length and the distance flown: round-off grows with |x|.
         positions = step.q_old[self.assembler.scene.position_dof]
         self.stol_now = self.stol * max(1.0, np.abs(positions).max() / self.assembler.scene.reference_length)
-        free = self.assembler.free
-        self.x.setArray(guess[free] - step.q_old[free])
+        self.x.setArray(self.start(guess, step))
         # With the fallback a run's first step, where the threads fly apart from rest, takes the full LU
         # (the ring, where chosen, is exact there).
         self.lean_active = self.has_lean and (step.t_old > 0.0 or not self.fallback or self.ring_active)
@@ -470,7 +522,9 @@ class NewtonSolver:
             error=self._error,
             fallback=fallback,
         )
-        q = self.assembler.full_state(self.x.getArray(readonly=True), step.q_old)
+        if self.inner:
+            self.inner.release()
+        q = self.assembler.full_state(self.x.getArray(readonly=True)[: self.assembler.n_free], step.q_old)
         return q, result
 
     def leave_ring(self) -> None:
@@ -488,13 +542,22 @@ class NewtonSolver:
 
     def go_on_from_last_iterate(self, guess: np.ndarray, step) -> None:
         """Before a solve goes on with another preconditioner: its last iterate, or the guess where not finite."""
-        free = self.assembler.free
         if not np.all(np.isfinite(self.x.getArray(readonly=True))):
-            self.x.setArray(guess[free] - step.q_old[free])
+            self.x.setArray(self.start(guess, step))
         self._cached = None
+
+    def start(self, guess: np.ndarray, step) -> np.ndarray:
+        """Newton's first vector: the guess's displacements (and, mixed, the terms' start of their unknowns)."""
+        free = self.assembler.free
+        start = guess[free] - step.q_old[free]
+        if self.inner:
+            self.inner.release()
+            start = np.concatenate([start, self.inner.start(guess, step)])
+        return start
 
     def destroy(self):
         extra = [m for m in (self.snes_full, self.snes_ring, self.P_lean) if m is not None and m is not self.snes]
+        extra += [extended for extended, _ in self.extended.values()]
         for obj in [self.snes, self.J, self.x, self.f, *extra] + ([self.A] if self.operator else []):
             obj.destroy()
 

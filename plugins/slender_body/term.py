@@ -101,6 +101,9 @@ class SlenderBodyDrag(MatrixFreeTerm):
         self.node_stencils = scene.node_dofs(np.arange(n))
         self.drag_stencils = [scene.node_dofs(nodes).reshape(len(nodes), -1) for nodes, _, _ in self.blocks]
         self.force_guess = None
+        self.inner_size = 3 * n if self.has_action else 0   # Newton's unknowns of this term: the drags
+        self.inner = None              # the drags (n, 3) in N that Newton gives (set_inner_unknowns), or None
+        self.inner_at = None           # (q, F + R (w + D F)) of the last evaluation with given drags
         self.cache = []
         self.last_system = None        # the last action_system handed out
         self.fresh_applications = 0    # its preconditioner's applications where its LU was fresh
@@ -139,6 +142,14 @@ class SlenderBodyDrag(MatrixFreeTerm):
             raise RunFailure(f"slender_body: node {k} at {x[k].tolist()} m is {near.closest[k]:.3g} m from node "
                              f"{near.closest_node[k]}'s cell (min_distance {self.min_distance:g} m) at "
                              f"t = {step.t_new:.6g} s. Fix: lower [plugins.slender_body] min_distance, or reduce dt")
+        if self.inner is not None:
+            # Newton's unknowns: the mobility relation is its equation (inner_residual), not solved here.
+            F, mob = self.inner, self.mobility
+            t = mob.tangents(x)
+            R = mob.resistance(t)
+            DF = mob.nonlocal_velocity(x, t, F)
+            self.inner_at = (q.copy(), (F + apply_blocks(R, w + DF)).ravel())
+            return x, w, F, DF, t, R
         try:
             F, DF, t, R = self.mobility.drag(x, w, self.force_guess, FORCE_RTOL, step.force_atol)
         except ArithmeticError as error:
@@ -146,6 +157,25 @@ class SlenderBodyDrag(MatrixFreeTerm):
                              f"[air] hydrodynamics = \"rft\"") from None
         self.force_guess = F
         return x, w, F, DF, t, R
+
+    def inner_unknowns(self, q, step):
+        """A start for the drags as Newton's unknowns (flat, N): the last ones solved or given, else solved at q."""
+        if self.force_guess is None:
+            self.solve(q, step)
+        return self.force_guess.ravel().copy()
+
+    def set_inner_unknowns(self, values):
+        """Evaluate with these drags (flat, N) instead of solving for them; None: solve again. The last given
+        drags stay the start of the next solve."""
+        self.inner = None if values is None else np.array(values, dtype=float).reshape(-1, 3)
+        if values is not None:
+            self.force_guess = self.inner
+
+    def inner_residual(self, q, step):
+        """F + R (w + D F) (flat, N) of the given drags at q: zero where they meet the mobility relation."""
+        if self.inner_at is None or not np.array_equal(self.inner_at[0], q):
+            self.evaluate(q, step, jacobian=False)
+        return self.inner_at[1]
 
     def local_drag(self, x, x_old, dt, u, jacobian):
         """RFT and the body's Stokes drag per block at air velocity u (n, 3) per node: [(F, J or None)]."""
@@ -180,7 +210,7 @@ class SlenderBodyDrag(MatrixFreeTerm):
             # The last two states (the stability check alternates two dt at one state).
             self.cache = self.cache[-1:] + [{"q": q.copy(), "q_old": step.q_old.copy(), "dt": step.dt, "x": x,
                                              "t": t, "R": R, "F": F, "DF": DF, "blocks": out,
-                                             "induced_blocks": None}]
+                                             "induced_blocks": None, "given": self.inner is not None}]
         out.append((F + apply_blocks(R, w), None))    # F - (-R w): the drag beyond RFT's
         return out
 
@@ -202,7 +232,8 @@ class SlenderBodyDrag(MatrixFreeTerm):
     def linearisation(self, q, step) -> dict:
         """The evaluation at (q, step) (cached) with the local drag at the induced air velocity u_air - D F."""
         c = next((c for c in self.cache if c["dt"] == step.dt and np.array_equal(c["q"], q)
-                  and np.array_equal(c["q_old"], step.q_old)), None)
+                  and np.array_equal(c["q_old"], step.q_old) and c["given"] == (self.inner is not None)
+                  and (self.inner is None or np.array_equal(c["F"], self.inner))), None)
         if c is None:
             self.evaluate(q, step, jacobian=True)
             c = self.cache[-1]
@@ -265,9 +296,13 @@ class SlenderBodySystem(ActionSystem):
         self.applications += 1
         return self.lu.solve(r)
 
+    def unknowns_change(self, dq, z):
+        """dF = z + J_induced dx (flat, N): the drags' change along dq."""
+        return (z.reshape(-1, 3) + self.induced(dq)).ravel()
+
     def predict(self, dq, z):
-        """The drags at q + dq to first order, F + J_induced dx + z: the next evaluation's GMRES starts there."""
-        self.term.force_guess = self.c["F"] + z.reshape(-1, 3) + self.induced(dq)
+        """The drags at q + dq to first order, F + dF: the next evaluation's GMRES starts there."""
+        self.term.force_guess = self.c["F"] + self.unknowns_change(dq, z).reshape(-1, 3)
 
 
 @hookimpl
