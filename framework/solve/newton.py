@@ -457,8 +457,11 @@ class NewtonSolver:
         if residual <= self.ftol:
             return Reason.CONVERGED_FNORM_ABS
         if it > 0:
-            update = np.abs(snes.getSolutionUpdate().getArray(readonly=True)[: self.assembler.n_free]).max()
-            if update <= self.stol_now:
+            update = snes.getSolutionUpdate().getArray(readonly=True)
+            n = self.assembler.n_free
+            # Mixed: the inner unknowns (in units of the reference force) must have settled to ftol as well.
+            settled = not self.inner or np.abs(update[n:]).max() <= self.ftol
+            if np.abs(update[:n]).max() <= self.stol_now and settled:
                 return Reason.CONVERGED_SNORM_RELATIVE
         if it >= self.max_iterations:
             return Reason.DIVERGED_MAX_IT
