@@ -195,7 +195,8 @@ class MatrixFreeTerm(ForceTerm):
 
 
     def inner_unknowns(self, q: np.ndarray, step: StepContext) -> np.ndarray:
-        """A start for the term's inner unknowns at (q, step) (``inner_size``, in units of the reference force)."""
+        """A start for the term's inner unknowns at (q, step) (``inner_size``, in N: Newton carries them over the
+        reference force)."""
         raise NotImplementedError
 
     def set_inner_unknowns(self, values: np.ndarray | None) -> None:
@@ -203,8 +204,8 @@ class MatrixFreeTerm(ForceTerm):
         raise NotImplementedError
 
     def inner_residual(self, q: np.ndarray, step: StepContext) -> np.ndarray:
-        """The equations of the given inner unknowns at q (``inner_size``, in units of the reference force):
-        zero where they are the ones the term would solve for. Their linearisation is the action system's
+        """The equations of the given inner unknowns at q (``inner_size``, in N; Newton scales them by the
+        reference force): zero where they are the ones the term would solve for. Their linearisation is the action system's
         constraint, with the unknowns' change :meth:`ActionSystem.unknowns_change`."""
         raise NotImplementedError
 

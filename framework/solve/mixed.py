@@ -70,10 +70,10 @@ class InnerUnknowns:
                                         for (_, system), part in zip(solve.systems, self.parts(b[n:]))]])
 
     def rows_from_augmented(self, solve, r: np.ndarray) -> np.ndarray:
+        """The inverse of :meth:`rows_to_augmented` (each system's size is its term's ``inner_size``)."""
         n = self.n_free
-        parts = np.split(r[n:], np.cumsum([system.size for _, system in solve.systems])[:-1])
         return np.concatenate([r[:n], *[part * system.scale / self.scale
-                                        for (_, system), part in zip(solve.systems, parts)]])
+                                        for (_, system), part in zip(solve.systems, self.parts(r[n:]))]])
 
 
 class MixedOperator:
