@@ -1,5 +1,6 @@
 """The direct terminal-state solve (time.mode = "terminal", gossamer.drivers.terminal; docs/terminal.md)."""
 
+import csv
 import json
 import subprocess
 import sys
@@ -197,6 +198,11 @@ def test_newton_failure_below_dt_min_fails_cleanly(tmp_path):
     assert summary["status"] == "failed" and "Newton did not converge" in summary["message"]
     assert summary["steps"] == 0 and summary["rejected_steps"] == 1
     assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "failed"
+    with open(tmp_path / "run" / "terminal.csv", newline="") as handle:
+        (row,) = csv.DictReader(handle)
+    # The rejected step's row names why Newton gave up, with the residual it reached.
+    assert row["rejected"] == "1" and row["reason"] == "DIVERGED_MAX_IT"
+    assert float(row["newton_residual"]) > 1e-6 and row["newton_its"] == "1" and float(row["wall_s"]) > 0.0
 
 
 def test_gossamer_run_exits_1_on_failure_and_2_on_refusal(tmp_path):
@@ -453,3 +459,23 @@ def test_a_state_balanced_only_to_newtons_tolerance_is_steady_once_its_velocity_
     assert steady(1.12e-16, 2.70e-14, 6.59e-9, 1e-13, 1e-8)
     assert not steady(2.2e-8, 1e-6, 1e-8, 1e-9, 1e-8)
     assert not steady(2.2e-8, 1e-10, 1e-6, 1e-9, 1e-8)
+
+
+def test_a_stability_check_that_runs_out_of_products_says_so_and_keeps_the_state(monkeypatch):
+    """The check stops after STABILITY_PRODUCTS shift-invert products: the state found is kept, the status
+    stays finished, `stable` is null and the message names the products; with the budget the check needs it
+    decides, and the summary counts its products."""
+    import gossamer.drivers.terminal as terminal
+
+    raw = raw_case({"model": "uniform", "E0": 1.0e4}, 2.5e-9, count=2, nodes=10)
+    _, decided = solve(raw)
+    used = decided["terminal"]["stability_products"]
+    assert decided["terminal"]["stable"] and used > 12  # one Arnoldi basis at least
+    monkeypatch.setattr(terminal, "STABILITY_PRODUCTS", used - 1)
+    _, undecided = solve(raw)
+    assert undecided["status"] == "finished" and undecided["terminal"]["converged"]
+    assert undecided["terminal"]["stable"] is None and undecided["terminal"]["growth_rate"] is None
+    assert undecided["terminal"]["stability_products"] == used - 1
+    assert f"stability not determined: the check's eigensolver did not converge in {used - 1} " \
+           "shift-invert products" in undecided["message"]
+    assert undecided["terminal_velocity"] == decided["terminal_velocity"]

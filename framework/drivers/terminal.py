@@ -65,6 +65,8 @@ RIGID_SHARE = 0.999
 PROBE = 100.0
 # A balanced state whose spider velocity changes by at most this many steady residuals per step has settled.
 SETTLED_RESIDUALS = 10.0
+# Shift-invert products the stability check may take before it stops undecided (each is one linear solve).
+STABILITY_PRODUCTS = 3000
 EASY_GROWTH = 2.0  # least growth of dt after a step Newton solved within the newton rule's target
 MARCH = 'or run it in time with time.mode = "march"'
 
@@ -139,6 +141,10 @@ def check_terms(terms, case) -> None:
                             f"its force does not depend on position, {MARCH}")
 
 
+class StabilityUndecided(Exception):
+    """The stability check's eigensolver used its STABILITY_PRODUCTS products without converging."""
+
+
 @dataclass
 class TerminalResult:
     """What the pseudo-transient solve did and where it stopped."""
@@ -161,6 +167,7 @@ class TerminalResult:
     growth_rate: float | None = None      # 1/s, largest among the slow modes checked (0: stable)
     stable: bool | None = None
     escapes: int = 0                      # unstable states left along their unstable mode
+    stability_products: int = 0           # shift-invert products of the stability checks, all of them
     velocity_scale: float = 0.0           # s (m/s)
     rows: list = field(default_factory=list)
 
@@ -168,24 +175,28 @@ class TerminalResult:
         return {"converged": self.converged, "tolerance": tolerance, "pseudo_time": self.pseudo_time,
                 "velocity_mismatch": self.velocity_mismatch, "velocity_change": self.velocity_change,
                 "steady_residual": self.steady_residual, "velocity_scale": self.velocity_scale,
-                "stable": self.stable, "growth_rate": self.growth_rate, "escapes": self.escapes}
+                "stable": self.stable, "growth_rate": self.growth_rate, "escapes": self.escapes,
+                "stability_products": self.stability_products}
 
 
 COLUMNS = ["step", "t", "dt", "vx", "vy", "vz", "velocity_mismatch", "velocity_change", "steady_residual",
-           "newton_its", "linear_its", "rejected"]
+           "newton_its", "linear_its", "newton_residual", "rejected", "reason", "wall_s"]
 
 
 class TerminalSolver:
     """Pseudo-transient continuation of a Simulation's integrator to its terminal state."""
 
-    def __init__(self, simulation):
+    def __init__(self, simulation, table: TerminalTable | None = None):
         self.sim = simulation
+        self.table = table or TerminalTable(None)
         self.scene, self.assembler, self.integ = simulation.scene, simulation.assembler, simulation.integrator
         self.config = simulation.case["terminal"]
         self.dt_min = simulation.settings.time["dt_min"]
         self.easy_iterations = simulation.settings.time["target_iterations"]
         self.ftol = simulation.settings.solver["ftol"]
         self.anchor = self.scene.q0[:3].copy()
+        self.products = 0  # shift-invert products of the last stability check
+        self.wall0 = clock.perf_counter()
         case, th = simulation.case, simulation.case["threads"]
         self.v_floor = 1e-6 * self.scene.reference_force / (case["air"]["viscosity"] * th["count"] * th["length"])
 
@@ -208,6 +219,16 @@ class TerminalSolver:
         spin[:, 0], spin[:, 1] = -omega * r[:, 1], omega * r[:, 0]
         return dv - spin
 
+    def add_row(self, res: TerminalResult, row: list) -> None:
+        row.append(clock.perf_counter() - self.wall0)
+        res.rows.append(row)
+        self.table.add(row)
+
+    def rejection(self, record) -> str:
+        """Why Newton gave up on a pseudo-time step: its reason, and the error it met if any."""
+        error = self.integ.last_error
+        return record.reason + (f": {error}" if error else "")
+
     def uniform_velocity(self, V: np.ndarray) -> np.ndarray:
         """DOF velocity vector with every node moving at V (m/s) and no twist rate."""
         v = np.zeros(self.scene.ndof)
@@ -229,6 +250,7 @@ class TerminalSolver:
         with dt > 2/lambda converges onto a saddle as onto a minimum.
         """
         integ, cfg, res = self.integ, self.config, TerminalResult()
+        self.wall0 = clock.perf_counter()
         tol = cfg["tolerance"]
         dt = self.sim.settings.time["dt_initial"]
         dt_cap, t_release, peak = math.inf, 0.0, 0.0
@@ -244,9 +266,9 @@ class TerminalSolver:
                     raise integ.last_error  # a broken contract does not heal with a smaller dt
                 res.rejected_steps += 1
                 res.largest_rejected_dt = max(res.largest_rejected_dt, dt)
-                res.rows.append([res.steps, integ.t, dt, *integ.v[:3], res.velocity_mismatch,
-                                 res.velocity_change, res.steady_residual, record.iterations,
-                                 record.linear_iterations, 1])
+                self.add_row(res, [res.steps, integ.t, dt, *integ.v[:3], res.velocity_mismatch,
+                                   res.velocity_change, res.steady_residual, record.iterations,
+                                   record.linear_iterations, record.residual, 1, self.rejection(record)])
                 dt /= 4.0
                 if dt < self.dt_min:
                     cause = f" ({integ.last_error})" if integ.last_error else ""
@@ -276,8 +298,9 @@ class TerminalSolver:
             res.steady_residual = self.steady_residual(V)
             res.velocity_scale = scale
             V_prev = V
-            res.rows.append([res.steps, integ.t, dt, *V, res.velocity_mismatch, res.velocity_change,
-                             res.steady_residual, record.iterations, record.linear_iterations, 0])
+            self.add_row(res, [res.steps, integ.t, dt, *V, res.velocity_mismatch, res.velocity_change,
+                               res.steady_residual, record.iterations, record.linear_iterations, record.residual,
+                               0, ""])
             if observe is not None:
                 observe(record)
             peak = max(peak, res.velocity_mismatch)
@@ -291,7 +314,15 @@ class TerminalSolver:
                                f"(tolerance {tol:g}), steady residual {res.steady_residual:.2e}")
                 if not cfg["stability"]:
                     return res
-                growth, mode, marginal = self.growth_rate(V)
+                try:
+                    growth, mode, marginal = self.growth_rate(V)
+                except StabilityUndecided:
+                    res.stability_products += self.products
+                    res.message += (f"; stability not determined: the check's eigensolver did not converge in "
+                                    f"{self.products} shift-invert products (terminal.stability = false skips "
+                                    f"the check; a march from this state shows whether it holds)")
+                    return res
+                res.stability_products += self.products
                 res.growth_rate, res.stable = growth, growth <= 0.0
                 if res.stable:
                     res.message += (f"; stable (slowest modes checked, largest growth rate {growth:.2e} 1/s"
@@ -375,7 +406,7 @@ class TerminalSolver:
         Returns (lambda, eigenvectors, position rows, sigma).
         """
         import scipy.sparse as sp
-        from scipy.sparse.linalg import eigs
+        from scipy.sparse.linalg import LinearOperator, eigs
 
         asm, q, integ = self.assembler, self.integ.q, self.integ
         v = self.uniform_velocity(V)
@@ -396,7 +427,16 @@ class TerminalSolver:
         mass = sp.diags((asm.inertia_mass / asm.row_scale[asm.free])[pos])
         A1, A2 = jacobian(1.0) - mass, jacobian(0.5) - 4.0 * mass
         C, K = (A2 - A1).tocsc(), (2.0 * A1 - A2).tocsc()
-        op, size = shift_invert(asm, q, context, s, C, K, pos)
+        inverse, size = shift_invert(asm, q, context, s, C, K, pos)
+        self.products = 0
+
+        def product(x):
+            if self.products >= STABILITY_PRODUCTS:
+                raise StabilityUndecided
+            self.products += 1
+            return inverse.matvec(x)
+
+        op = LinearOperator((size, size), matvec=product, dtype=float)
         # A fixed start vector: ARPACK's own random one follows the process's earlier calls, so that which of
         # two degenerate unstable modes is left (and the state the solve ends on) depended on the cases before.
         start = np.concatenate([np.random.default_rng(0).standard_normal(n), np.zeros(size - n)])
@@ -416,14 +456,27 @@ class TerminalSolver:
         self.scene.positions(self.integ.q)[:] += 1e-3 * self.scene.reference_length * nodes / peak
 
 
-def write_table(path: Path, rows) -> None:
-    """terminal.csv: one row per pseudo-time step (rejected ones flagged)."""
-    with open(path, "w", newline="") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(COLUMNS)
-        for row in rows:
-            writer.writerow([int(row[0]), *(repr(float(v)) for v in row[1:9]), int(row[9]), int(row[10]),
-                             int(row[11])])
+class TerminalTable:
+    """terminal.csv, written as the solve goes: one row per pseudo-time step (rejected ones flagged, with
+    Newton's reason), flushed at once, so that a solve stopped from outside keeps its rows."""
+
+    def __init__(self, path: Path | None):
+        self.handle = None if path is None else open(path, "w", newline="")
+        if self.handle is not None:
+            self.writer = csv.writer(self.handle)
+            self.writer.writerow(COLUMNS)
+            self.handle.flush()
+
+    def add(self, row: list) -> None:
+        if self.handle is None:
+            return
+        self.writer.writerow([int(row[0]), *(repr(float(v)) for v in row[1:9]), int(row[9]), int(row[10]),
+                              repr(float(row[11])), int(row[12]), row[13], f"{row[14]:.3f}"])
+        self.handle.flush()
+
+    def close(self) -> None:
+        if self.handle is not None:
+            self.handle.close()
 
 
 def terminal_start(case) -> tuple[str, str]:
@@ -497,7 +550,8 @@ def run_terminal(sim) -> dict:
                 f"{started['start_wall_time']:.3g} s" if started["start_converged"] else
                 f"terminal start: the local-drag solve did not converge ({local_message}); the solve starts "
                 f"from the case's start state")
-    solver = TerminalSolver(sim)
+    table = TerminalTable(None if out is None else out / "terminal.csv")
+    solver = TerminalSolver(sim, table)
     progress_every, last, count = case["output"]["progress"], [wall0], [0]
 
     def observe(record):
@@ -513,6 +567,8 @@ def run_terminal(sim) -> dict:
         result = solver.solve(observe)
     except (RunFailure, PluginError) as error:
         result = TerminalResult(message=f"terminal solve failed: {error}")
+    finally:
+        table.close()
     status = "finished" if result.converged else "failed"
     sim.say(result.message if result.converged else f"run failed: {result.message}")
 
@@ -521,10 +577,8 @@ def run_terminal(sim) -> dict:
     shape.min_distance_time = None  # the terminal shape, not a time
     dt_ref = 1.0  # s: the velocity (q - q_old)/dt of the output context is V whatever dt
     steady = {"steady": result.converged, "terminal_velocity": float(integ.v[2]), "steady_time": None}
-    if out is not None:
-        write_table(out / "terminal.csv", result.rows)
-        if case["output"]["vtk"]:
-            SeriesWriter(out).write(scene, integ.q, integ.v, integ.t, sim.frame_data(dt_ref))
+    if out is not None and case["output"]["vtk"]:
+        SeriesWriter(out).write(scene, integ.q, integ.v, integ.t, sim.frame_data(dt_ref))
     stats = {"steps": result.steps, "rejected_steps": result.rejected_steps,
              "newton_iterations": result.newton_iterations, "linear_iterations": result.linear_iterations,
              "preconditioner_fallbacks": result.preconditioner_fallbacks,
@@ -552,6 +606,8 @@ def run_terminal(sim) -> dict:
             f"the terminal shape has a fold: two edges of a thread meet at {turning:.0f} deg; with no contact "
             f"model a folded thread is a steady state too, but not the one a march from rest reaches. Fix: lower "
             f"time.dt_initial or terminal.growth_max, or check against a march")
+    if result.converged and result.stable is None and case["terminal"]["stability"]:
+        summary["warnings"].append("the terminal state's stability was not determined (the message says why)")
     for warning in summary["warnings"]:
         sim.say(f"warning: {warning}")
     sim.spider_track = [(0.0, float(integ.q[2]), 0.0), (integ.t, float(integ.q[2]), float(integ.v[2]))]
