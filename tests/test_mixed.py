@@ -88,3 +88,32 @@ def test_newton_solves_for_the_drags_and_no_evaluation_inside_it_solves_for_them
     assert solved.solver.inner is None and solved.run()["status"] == "finished"
     assert mixed_solves < 0.2 * len(solves)
     assert np.abs(mixed.integrator.q - solved.integrator.q).max() <= 1e-10 * 0.5
+
+
+def test_a_failed_newton_solve_leaves_the_drags_it_started_from():
+    """A rejected step is retried from the drags of the last accepted state, not from the failed solve's last
+    iterate (a diverged one made every retry's first linear solve fail, whatever its dt); a converged solve
+    leaves its own drags as the next step's start."""
+    from gossamer.drivers.simulation import Simulation
+
+    raw = {"threads": {"count": 2, "nodes": 8, "length": 0.5, "spacing": 5e-3},
+           "charge": {"total": 2.5e-9, "distribution": "uniform"},
+           "air": {"hydrodynamics": "slender_body", "velocity": [0.05, 0.0, 0.2]},
+           "solver": {"max_iterations": 1}, "output": {"vtk": False, "progress": 0.0}}
+    sim = Simulation(case_from_dict(raw), None, echo=False)
+    integ, solver = sim.integrator, sim.solver
+    (term,) = solver.inner.terms
+    dt = 1e-3
+    before = term.inner_unknowns(integ.q, integ.context(dt)).copy()
+    _, record, _ = integ.attempt(dt)
+    assert not record.accepted and record.iterations == 1
+    assert np.allclose(term.inner_unknowns(integ.q, integ.context(dt)), before, rtol=1e-14, atol=0.0)
+
+    sim = simulation()
+    integ, solver = sim.integrator, sim.solver
+    (term,) = solver.inner.terms
+    q_new, record, step = integ.attempt(dt)
+    assert record.accepted
+    final = solver.x.getArray(readonly=True)[sim.assembler.n_free:] * sim.scene.reference_force
+    assert not np.allclose(final, before, rtol=1e-6)
+    assert np.allclose(term.inner_unknowns(q_new, step), final, rtol=1e-14, atol=0.0)

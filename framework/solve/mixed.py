@@ -34,7 +34,14 @@ class InnerUnknowns:
         return np.split(y, self.offsets[1:-1])
 
     def start(self, q: np.ndarray, step) -> np.ndarray:
-        return np.concatenate([term.inner_unknowns(q, step) for term in self.terms]) / self.scale
+        self.first = np.concatenate([term.inner_unknowns(q, step) for term in self.terms]) / self.scale
+        return self.first.copy()
+
+    def finish(self, y: np.ndarray | None) -> None:
+        """After a Newton solve: the terms keep its unknowns ``y`` as the start of the next solve, or, where it
+        failed (None), the start of this one: a diverged iterate is no start for a retry with a smaller dt."""
+        self.give(self.first if y is None else y)
+        self.release()
 
     def give(self, y: np.ndarray) -> None:
         for term, part in zip(self.terms, self.parts(y)):

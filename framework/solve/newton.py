@@ -526,7 +526,7 @@ class NewtonSolver:
             fallback=fallback,
         )
         if self.inner:
-            self.inner.release()
+            self.inner.finish(self.x.getArray(readonly=True)[self.assembler.n_free:] if result.converged else None)
         q = self.assembler.full_state(self.x.getArray(readonly=True)[: self.assembler.n_free], step.q_old)
         return q, result
 
