@@ -205,11 +205,12 @@ def test_newton_failure_below_dt_min_fails_cleanly(tmp_path):
     assert float(row["newton_residual"]) > 1e-6 and row["newton_its"] == "1" and float(row["wall_s"]) > 0.0
 
 
-def test_gossamer_run_exits_1_on_failure_and_2_on_refusal(tmp_path):
+def test_gossamer_run_exits_1_on_failure_and_2_on_refusal(tmp_path, capsys):
     case = tmp_path / "tiny.toml"
     case.write_text(tiny_case(count=2, nodes=6, vtk=False))
     args = ["run", str(case), "--out", str(tmp_path / "r"), "--quiet", "--set", 'time.mode="terminal"']
     assert cli_main(args + ["--set", "terminal.max_steps=2"]) == 1
+    assert "failed: no terminal state after 2 pseudo-time steps" in capsys.readouterr().out
     case.write_text(tiny_case(count=2, nodes=6, vtk=False).replace("[air]\n", ""))
     assert cli_main(args) == 2
 

@@ -26,7 +26,8 @@ def cmd_run(args) -> int:
     summary = simulation.run(resume=args.resume)
     if summary.get("mode") == "terminal":
         v_bar = summary["v_bar"]
-        print(f"{summary['status']}: terminal state in {summary['steps']} pseudo-time steps "
+        found = "terminal state in" if summary["status"] == "finished" else "no terminal state after"
+        print(f"{summary['status']}: {found} {summary['steps']} pseudo-time steps "
               f"({summary['rejected_steps']} rejected, {summary['newton_iterations']} Newton iterations), "
               f"wall {summary['wall_time']:.2f} s; vz={summary['final_velocity'][2]:.9g} m/s"
               + (f", v_bar={v_bar:.6g}" if v_bar is not None else "")
