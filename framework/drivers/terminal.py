@@ -196,7 +196,7 @@ class TerminalSolver:
         self.ftol = simulation.settings.solver["ftol"]
         self.anchor = self.scene.q0[:3].copy()
         self.products = 0  # shift-invert products of the last stability check
-        self.wall0 = clock.perf_counter()
+        self.wall0 = 0.0   # perf_counter at the start of solve (the table's wall_s)
         case, th = simulation.case, simulation.case["threads"]
         self.v_floor = 1e-6 * self.scene.reference_force / (case["air"]["viscosity"] * th["count"] * th["length"])
 
