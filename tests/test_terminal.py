@@ -480,3 +480,20 @@ def test_a_stability_check_that_runs_out_of_products_says_so_and_keeps_the_state
     assert f"stability not determined: the check's eigensolver did not converge in {used - 1} " \
            "shift-invert products" in undecided["message"]
     assert undecided["terminal_velocity"] == decided["terminal_velocity"]
+
+
+def test_a_long_stability_check_says_how_far_it_is(monkeypatch):
+    """The check prints a progress line every output.progress seconds: products so far and the budget."""
+    raw = raw_case({"model": "uniform", "E0": 1.0e4}, 2.5e-9, count=2, nodes=10)
+    raw["output"]["progress"] = 1e-9
+    sim = Simulation(case_from_dict(raw), None, echo=False)
+    said = []
+    monkeypatch.setattr(sim, "say", said.append)
+    summary = sim.run()
+    import re
+
+    counts = [int(m.group(1)) for line in said
+              if (m := re.fullmatch(r"stability check: (\d+) shift-invert products in \d+ s \(at most 3000\)", line))]
+    assert summary["terminal"]["stable"] and summary["terminal"]["escapes"] == 0
+    # With a line after every product, the last one counts them all.
+    assert counts == list(range(1, summary["terminal"]["stability_products"] + 1))

@@ -429,11 +429,18 @@ class TerminalSolver:
         C, K = (A2 - A1).tocsc(), (2.0 * A1 - A2).tocsc()
         inverse, size = shift_invert(asm, q, context, s, C, K, pos)
         self.products = 0
+        every, began = self.sim.case["output"]["progress"], clock.perf_counter()
+        said = [began]
 
         def product(x):
             if self.products >= STABILITY_PRODUCTS:
                 raise StabilityUndecided
             self.products += 1
+            now = clock.perf_counter()
+            if every and now - said[0] >= every:
+                said[0] = now
+                self.sim.say(f"stability check: {self.products} shift-invert products in {now - began:.0f} s "
+                             f"(at most {STABILITY_PRODUCTS})")
             return inverse.matvec(x)
 
         op = LinearOperator((size, size), matvec=product, dtype=float)
