@@ -117,3 +117,17 @@ def test_a_failed_newton_solve_leaves_the_drags_it_started_from():
     final = solver.x.getArray(readonly=True)[sim.assembler.n_free:] * sim.scene.reference_force
     assert not np.allclose(final, before, rtol=1e-6)
     assert np.allclose(term.inner_unknowns(q_new, step), final, rtol=1e-14, atol=0.0)
+
+
+def test_a_solve_going_on_from_its_guess_takes_its_start_drags_again():
+    """After a non-finite iterate the solve goes on from its guess (the fallback to the full LU): its drags are
+    the ones it started from, not the last iterate's that the term holds then."""
+    sim = simulation()
+    integ, solver = sim.integrator, sim.solver
+    step = integ.context(1e-3)
+    first = solver.start(integ.q, step)
+    solver.inner.give(np.full(solver.inner.size, np.nan))   # the drags of a failed iterate, as Newton gave them
+    solver.x.setArray(np.full(first.size, np.nan))
+    solver.go_on_from_last_iterate(integ.q, step)
+    assert np.array_equal(solver.x.getArray(readonly=True), first)
+    solver.inner.release()

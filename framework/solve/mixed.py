@@ -22,6 +22,7 @@ class InnerUnknowns:
         self.size = int(self.offsets[-1])
         self.n_free = assembler.n_free
         self.scale = assembler.scene.reference_force
+        self.first = np.zeros(self.size)   # the start of the current Newton solve (start)
 
     @staticmethod
     def apply_to(assembler) -> bool:
@@ -33,8 +34,11 @@ class InnerUnknowns:
     def parts(self, y: np.ndarray) -> list:
         return np.split(y, self.offsets[1:-1])
 
-    def start(self, q: np.ndarray, step) -> np.ndarray:
-        self.first = np.concatenate([term.inner_unknowns(q, step) for term in self.terms]) / self.scale
+    def start(self, q: np.ndarray, step, again: bool = False) -> np.ndarray:
+        """Newton's start for the unknowns: the terms' (``inner_unknowns``), or ``again`` the current solve's
+        start (a solve that goes on from its guess after a non-finite iterate, whose drags the terms now hold)."""
+        if not again:
+            self.first = np.concatenate([term.inner_unknowns(q, step) for term in self.terms]) / self.scale
         return self.first.copy()
 
     def finish(self, y: np.ndarray | None) -> None:

@@ -546,16 +546,16 @@ class NewtonSolver:
     def go_on_from_last_iterate(self, guess: np.ndarray, step) -> None:
         """Before a solve goes on with another preconditioner: its last iterate, or the guess where not finite."""
         if not np.all(np.isfinite(self.x.getArray(readonly=True))):
-            self.x.setArray(self.start(guess, step))
+            self.x.setArray(self.start(guess, step, again=True))
         self._cached = None
 
-    def start(self, guess: np.ndarray, step) -> np.ndarray:
+    def start(self, guess: np.ndarray, step, again: bool = False) -> np.ndarray:
         """Newton's first vector: the guess's displacements (and, mixed, the terms' start of their unknowns)."""
         free = self.assembler.free
         start = guess[free] - step.q_old[free]
         if self.inner:
             self.inner.release()
-            start = np.concatenate([start, self.inner.start(guess, step)])
+            start = np.concatenate([start, self.inner.start(guess, step, again)])
         return start
 
     def destroy(self):
