@@ -190,6 +190,55 @@ def test_no_convergence_within_max_steps_fails_with_what_it_reached(tmp_path):
     assert (out / "case.toml").exists() and (out / "terminal.csv").exists()
 
 
+def test_a_march_that_halves_neither_measure_for_stall_steps_has_stalled():
+    """Stall counts the steps since the mismatch or the residual last halved; a flat run stops after exactly
+    that many, a converging one never, and 0 never stops."""
+    from gossamer.drivers.stall import Stall
+
+    stall = Stall(4)
+    assert not any(stall.stalled(k, 0.2, 0.5 ** k, 1.0) for k in range(30))  # the mismatch halves every step
+    assert not any(stall.stalled(k, 0.2, 1.0, 0.4 ** k) for k in range(30))  # the residual does
+    stall = Stall(4)
+    flat = [stall.stalled(k, 0.2 + 1e-4 * k, 0.02 + 0.005 * (-1) ** k, 1e-4) for k in range(6)]
+    assert flat == [False, False, False, False, True, True]  # the first sets the mark; four more stall
+    assert stall.ranges() == {"pseudo_time": [1, 5], "v_z": [0.2001, 0.2005], "velocity_mismatch": [0.015, 0.025],
+                              "steady_residual": [1e-4, 1e-4]}
+    assert "last 5 pseudo-time steps (pseudo-time 1 to 5 s) v_z stayed between 0.2001 and 0.2005" in stall.message()
+    assert "mismatch between 0.015 and 0.025" in stall.message() and "terminal.stall_steps" in stall.message()
+    stall = Stall(4)
+    seen = [stall.stalled(k, 0.2, m, 1.0) for k, m in enumerate([1.0, 0.9, 0.8, 0.7, 0.45, 0.4, 0.3, 0.25, 0.24])]
+    assert seen == [False] * 8 + [True]  # each halving (0.45 <= 0.5, 0.2 not yet) starts the count again
+    stall = Stall(0)
+    assert not any(stall.stalled(k, 0.2, 1.0, 1.0) for k in range(100))
+
+
+def test_a_stalled_march_stops_early_and_says_why(tmp_path):
+    """A pseudo-time step held at 1 ms cannot relax a 2-thread bundle within 5 steps: the solve stops as
+    stalled after 5 steps without halving, long before terminal.max_steps, with the state written."""
+    out = tmp_path / "run"
+    raw = raw_case({"model": "uniform", "E0": 1.0e4}, 2.5e-9, count=2, nodes=10,
+                   terminal={"dt_max": 1e-3, "stall_steps": 5, "stability": False}, time={"dt_initial": 1e-3})
+    _, summary = solve(raw, out)
+    assert summary["status"] == "failed" and summary["terminal"]["stalled"]
+    assert summary["message"].startswith("terminal solve stalled: over the last 5 pseudo-time steps")
+    assert summary["steps"] < 100 and summary["rejected_steps"] == 0
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved["terminal"]["stalled"] and saved["message"] == summary["message"]
+    with open(out / "terminal.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == summary["steps"]
+    mismatch = [float(row["velocity_mismatch"]) for row in rows[-6:]]
+    assert min(mismatch[1:]) > 0.5 * mismatch[0]  # what the message claims, in the table
+    window = saved["terminal"]["stall_window"]
+    assert window["velocity_mismatch"] == [min(mismatch[1:]), max(mismatch[1:])]
+    assert window["v_z"] == [min(float(r["vz"]) for r in rows[-5:]), max(float(r["vz"]) for r in rows[-5:])]
+    # The same solve without the early stop goes on to terminal.max_steps.
+    raw["terminal"].update(stall_steps=0, max_steps=summary["steps"] + 10)
+    _, full = solve(raw)
+    assert full["status"] == "failed" and "terminal.max_steps" in full["message"]
+    assert not full["terminal"]["stalled"] and full["terminal"]["stall_window"] is None
+
+
 def test_newton_failure_below_dt_min_fails_cleanly(tmp_path):
     """One Newton iteration is too few for the first step, and dt may not shrink: status failed."""
     raw = raw_case({"model": "uniform", "E0": 1.0e4}, 2.5e-9, count=2, nodes=10,
@@ -225,7 +274,8 @@ def test_terminal_keys_leave_the_id_of_a_marched_case_alone():
         != terminal.case_id
     # Where the march starts and how many unstable states it may leave are left out of a terminal case's id:
     # ids from before the keys (or before escapes' default went from 3 to 8) stay valid.
-    for key, value in (("start", "rest"), ("start", "local_drag"), ("escapes", 0), ("escapes", 3)):
+    for key, value in (("start", "rest"), ("start", "local_drag"), ("escapes", 0), ("escapes", 3),
+                       ("stall_steps", 0), ("stall_steps", 7)):
         assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {key: value}}).case_id \
             == terminal.case_id
     assert terminal["terminal"]["escapes"] == 8

@@ -160,6 +160,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
                           "per step (from time.dt_initial; dt x res_old/res_new, at least x2 after an easy step)",
                           at_least(1.0001)),
         "dt_max": Key("float", 1e4, "s", "terminal mode: largest pseudo-time step", positive),
+        "stall_steps": Key("int", 40, "-", "terminal mode: stop (failed, stalled) after this many pseudo-time "
+                           "steps in which neither the velocity mismatch nor the steady residual halved, outside "
+                           "an escape (0: never)", at_least(0)),
         "stability": Key("bool", True, "-", "terminal mode: check the state's slowest modes for stability and "
                          "leave an unstable state along its unstable mode"),
         "escapes": Key("int", 8, "-", "terminal mode: unstable states left before the solve stops at one "
@@ -245,7 +248,7 @@ def case_id(data: dict[str, Any]) -> str:
         if "time" in data:
             data["time"] = {k: v for k, v in data["time"].items() if k != "mode"}
     elif "terminal" in data:
-        terminal = {k: v for k, v in data["terminal"].items() if k != "start"}
+        terminal = {k: v for k, v in data["terminal"].items() if k not in ("start", "stall_steps")}
         if "escapes" in terminal:
             terminal["escapes"] = ID_ESCAPES
         data = {**data, "terminal": terminal}

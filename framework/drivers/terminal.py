@@ -36,22 +36,23 @@ where dt cannot grow far enough for that (Newton's tolerance leaves a velocity
 mismatch ~ 1/dt), when the steady residual is below 10 ``solver.ftol``, the
 mismatch below sqrt(tol) and the spider's velocity change below tol or, since the
 velocity of a state balanced only to a steady residual r (in F_ref) is known to
-about r |V|, below 10 r.
+about r |V|, below 10 r. A free march (no escape under way) in which neither the
+mismatch nor the steady residual halves over ``terminal.stall_steps`` accepted
+steps has stalled and stops (:class:`Stall`).
 """
 
 from __future__ import annotations
 
-import csv
 import math
 import time as clock
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from gossamer.core.errors import CaseError, PluginError, RunFailure
 from gossamer.core.force_term import StepContext
 from gossamer.drivers.shift_invert import shift_invert
+from gossamer.drivers.stall import Stall
+from gossamer.drivers.terminal_record import TerminalResult, TerminalTable
 
 ESCAPED = 1e-5  # velocity mismatch below which a state leaving a saddle has settled near the next one
 # (or a tenth of the largest mismatch since it left: the unstable motion is over)
@@ -145,44 +146,6 @@ class StabilityUndecided(Exception):
     """The stability check's eigensolver used its STABILITY_PRODUCTS products without converging."""
 
 
-@dataclass
-class TerminalResult:
-    """What the pseudo-transient solve did and where it stopped."""
-
-    converged: bool = False
-    message: str = ""
-    steps: int = 0                    # accepted pseudo-time steps
-    rejected_steps: int = 0
-    newton_iterations: int = 0        # accepted and rejected steps
-    linear_iterations: int = 0
-    preconditioner_fallbacks: int = 0  # solves finished on the full preconditioner
-    pseudo_time: float = 0.0          # s, sum of the accepted dt
-    dt_min_used: float = math.inf     # s
-    dt_max_used: float = 0.0          # s
-    largest_rejected_dt: float = 0.0  # s
-    last_residual: float = math.nan   # Newton's scaled residual of the last accepted step
-    velocity_mismatch: float = math.inf   # max_i |v_i - V| / s
-    velocity_change: float = math.inf     # |V_k - V_{k-1}| / s
-    steady_residual: float = math.inf     # |F(q, v = V)|_inf / F_ref
-    growth_rate: float | None = None      # 1/s, largest among the slow modes checked (0: stable)
-    stable: bool | None = None
-    escapes: int = 0                      # unstable states left along their unstable mode
-    stability_products: int = 0           # shift-invert products of the stability checks, all of them
-    velocity_scale: float = 0.0           # s (m/s)
-    rows: list = field(default_factory=list)
-
-    def summary(self, tolerance: float) -> dict:
-        return {"converged": self.converged, "tolerance": tolerance, "pseudo_time": self.pseudo_time,
-                "velocity_mismatch": self.velocity_mismatch, "velocity_change": self.velocity_change,
-                "steady_residual": self.steady_residual, "velocity_scale": self.velocity_scale,
-                "stable": self.stable, "growth_rate": self.growth_rate, "escapes": self.escapes,
-                "stability_products": self.stability_products}
-
-
-COLUMNS = ["step", "t", "dt", "vx", "vy", "vz", "velocity_mismatch", "velocity_change", "steady_residual",
-           "newton_its", "linear_its", "newton_residual", "rejected", "reason", "wall_s"]
-
-
 class TerminalSolver:
     """Pseudo-transient continuation of a Simulation's integrator to its terminal state."""
 
@@ -218,6 +181,27 @@ class TerminalSolver:
         spin = np.zeros_like(dv)
         spin[:, 0], spin[:, 1] = -omega * r[:, 1], omega * r[:, 0]
         return dv - spin
+
+    def take(self, dt: float):
+        """One backward-Euler step of dt from the current state, taken if Newton converged (then the state
+        is recentred); Newton's record either way."""
+        integ = self.integ
+        q_new, record, step = integ.attempt(dt)
+        if record.accepted:
+            for term in integ.terms:
+                term.accept_step(q_new, step)
+            integ.v = (q_new - integ.q) / dt
+            integ.q = q_new
+            integ.t += dt
+            self.recentre()
+        return record
+
+    def velocity_mismatch(self, scale: float) -> float:
+        """max_i |v_i - V - omega e_z x r_i| / scale: the nodes' velocities relative to the spider's, less
+        their best-fit spin (:meth:`without_spin`)."""
+        v = self.scene.positions(self.integ.v)
+        dv = self.without_spin(v - v[0])
+        return float(np.sqrt(np.einsum("ij,ij->i", dv, dv).max())) / scale
 
     def add_row(self, res: TerminalResult, row: list) -> None:
         row.append(clock.perf_counter() - self.wall0)
@@ -256,8 +240,9 @@ class TerminalSolver:
         dt_cap, t_release, peak = math.inf, 0.0, 0.0
         r_prev = None
         V_prev = integ.v[:3].copy()
+        stall = Stall(cfg["stall_steps"])
         for attempt in range(cfg["max_steps"]):
-            q_new, record, step = integ.attempt(dt)
+            record = self.take(dt)
             res.newton_iterations += record.iterations
             res.linear_iterations += record.linear_iterations
             res.preconditioner_fallbacks += record.fallback
@@ -279,12 +264,6 @@ class TerminalSolver:
                                    f"terminal.growth_max, or raise solver.max_iterations")
                     return res
                 continue
-            for term in integ.terms:
-                term.accept_step(q_new, step)
-            integ.v = (q_new - integ.q) / dt
-            integ.q = q_new
-            integ.t += dt
-            self.recentre()
             res.steps += 1
             res.pseudo_time = integ.t
             res.dt_min_used, res.dt_max_used = min(res.dt_min_used, dt), max(res.dt_max_used, dt)
@@ -292,8 +271,7 @@ class TerminalSolver:
 
             V = integ.v[:3].copy()
             scale = max(float(np.linalg.norm(V)), self.v_floor)
-            dv = self.without_spin(self.scene.positions(integ.v) - V)
-            res.velocity_mismatch = float(np.sqrt(np.einsum("ij,ij->i", dv, dv).max())) / scale
+            res.velocity_mismatch = self.velocity_mismatch(scale)
             res.velocity_change = float(np.linalg.norm(V - V_prev)) / scale
             res.steady_residual = self.steady_residual(V)
             res.velocity_scale = scale
@@ -305,6 +283,8 @@ class TerminalSolver:
                 observe(record)
             peak = max(peak, res.velocity_mismatch)
             if integ.t >= t_release and res.velocity_mismatch <= max(ESCAPED, 0.1 * peak):
+                if dt_cap < math.inf:
+                    stall = Stall(cfg["stall_steps"])  # a new free march, from the escape's end
                 dt_cap = math.inf  # past the unstable motion, settling near the next state: converge onto it
             if steady(res.velocity_mismatch, res.velocity_change, res.steady_residual, tol, self.ftol) \
                     and dt_cap == math.inf:
@@ -341,6 +321,10 @@ class TerminalSolver:
                 dt, dt_cap, t_release, peak = 0.1 / rate, 0.5 / rate, integ.t + 5.0 / rate, 0.0
                 r_prev = None
                 continue
+            if dt_cap == math.inf and stall.stalled(integ.t, V[2], res.velocity_mismatch, res.steady_residual):
+                res.stalled, res.stall_window = True, stall.ranges()
+                res.message = stall.message()
+                return res
             r = max(res.steady_residual, np.finfo(float).tiny)
             ser = cfg["growth_max"] if r_prev is None else r_prev / r
             easy = EASY_GROWTH if record.iterations <= self.easy_iterations else 1.0
@@ -461,29 +445,6 @@ class TerminalSolver:
         nodes -= nodes[0]
         peak = np.sqrt(np.einsum("ij,ij->i", nodes, nodes).max())
         self.scene.positions(self.integ.q)[:] += 1e-3 * self.scene.reference_length * nodes / peak
-
-
-class TerminalTable:
-    """terminal.csv, written as the solve goes: one row per pseudo-time step (rejected ones flagged, with
-    Newton's reason), flushed at once, so that a solve stopped from outside keeps its rows."""
-
-    def __init__(self, path: Path | None):
-        self.handle = None if path is None else open(path, "w", newline="")
-        if self.handle is not None:
-            self.writer = csv.writer(self.handle)
-            self.writer.writerow(COLUMNS)
-            self.handle.flush()
-
-    def add(self, row: list) -> None:
-        if self.handle is None:
-            return
-        self.writer.writerow([int(row[0]), *(repr(float(v)) for v in row[1:9]), int(row[9]), int(row[10]),
-                              repr(float(row[11])), int(row[12]), row[13], f"{row[14]:.3f}"])
-        self.handle.flush()
-
-    def close(self) -> None:
-        if self.handle is not None:
-            self.handle.close()
 
 
 def terminal_start(case) -> tuple[str, str]:
