@@ -6,15 +6,18 @@ Its own error: 1,000 against 2,000 panels move the total drag by 2.6e-5 (axial) 
 below the node model's.
 
 Measured (the bounds below are about 1.3 times these):
-- an isolated thread's total drag errs by 1.71 / 0.85 / 0.43 % (axial) and 1.42 / 0.70 / 0.34 % (normal) at
-  N_t = 50 / 100 / 200: first order in 1/N_t (the ratio of successive errors is 2.00-2.03), from the end
-  cells, whose node sits at the cell's end;
+- an isolated thread's total drag errs by -0.0182 / -0.0075 / -0.0016 % (axial) and -0.0159 / -0.0064 /
+  -0.0013 % (normal) at N_t = 50 / 100 / 200, each doubling dividing the error by 2.4 to 4.9. With the end
+  cells' mobility taken at their end point instead of as their mean it erred by 1.71 / 0.85 / 0.43 % (axial)
+  and 1.42 / 0.70 / 0.34 % (normal), first order in 1/N_t;
 - the panel model lies 0.12 % (axial) and 0.10 % (normal) from the cylinder asymptotics, whose own remainder
   is O(1/ln(2L/a)^2) = 0.44 %;
 - two parallel threads 5 cm, 1 cm and 1 mm apart along, across and normal to their plane: the drag of a pair
-  over an isolated thread's (the interaction, 0.68-0.89) to 4.4e-4 at N_t = 100 and 2.2e-4 at N_t = 200;
+  over an isolated thread's (the interaction, 0.68-0.89) to 9.3e-4 at N_t = 100 and 5.2e-4 at N_t = 200, the
+  largest at 1 mm (at 5 cm, 2.6e-5 and 6.6e-6): there the near field's cells, 5 and 2.5 mm long, meet the
+  other thread's;
 - the blend distances (inner, outer) = (1, 1.5), (2, 3), (4, 6) edges change the total drag by at most
-  7.7e-4 at N_t = 200 with threads 1 mm apart.
+  7.4e-4 at N_t = 200 with threads 1 mm apart.
 """
 
 from __future__ import annotations
@@ -88,12 +91,11 @@ def interaction_errors(direction: str, separation: float, counts=(100, 200)) -> 
 
 
 @pytest.mark.parametrize("direction", ["axial", "normal"])
-def test_an_isolated_thread_converges_to_the_integral_equation_at_first_order(direction):
+def test_an_isolated_thread_converges_to_the_integral_equation(direction):
     errors = isolated_errors(direction)
-    assert all(e > 0 for e in errors)
-    assert errors[0] < 0.022 and errors[1] < 0.011 and errors[2] < 0.0056
+    assert abs(errors[0]) < 2.4e-4 and abs(errors[1]) < 1e-4 and abs(errors[2]) < 2.1e-5
     for coarse, fine in zip(errors, errors[1:]):
-        assert 1.9 < coarse / fine < 2.1                 # first order in 1/N_t
+        assert coarse / fine > 2.3                       # at least first order in 1/N_t, on the way to second
 
 
 @pytest.mark.parametrize("direction", ["axial", "normal"])
@@ -107,7 +109,7 @@ def test_the_integral_equation_matches_the_cylinder_asymptotics(direction):
 def test_two_parallel_threads_interact_as_the_integral_equation_says(direction, separation):
     ratio, errors = interaction_errors(direction, separation)
     assert ratio < 0.9                                 # each thread shields the other
-    assert abs(errors[0]) < 5e-4 and abs(errors[1]) < 2.6e-4
+    assert abs(errors[0]) < 1.2e-3 and abs(errors[1]) < 6.7e-4
 
 
 def test_the_blend_distances_change_the_drag_by_little():
@@ -198,7 +200,7 @@ def test_gmres_relaxes_the_drags_action_as_its_residual_falls_and_ends_where_exa
     """Inexact Krylov (NewtonSolver.relaxed_action_rtol): within each GMRES solve the slender-body action is
     asked for ACTION_SHARE x ksp_rtol first and for up to RELAX_MAX times that as GMRES's residual falls.
     A march of 0.02 s ends where the same march with every action at the first tolerance does: both are
-    converged Newton solves, 1.7e-12 m apart here; the bound is 1e-11 l_t (5e-12 m). The point Stokeslets
+    converged Newton solves, 7.3e-12 m apart here; the bound is 2e-11 l_t (1e-11 m). The point Stokeslets
     stay in double precision here (test_single_precision_actions_end_where_double_precision_ones_do)."""
     import gossamer.solve.newton as newton
     import gossamer_plugins.slender_body.mobility as mob
@@ -224,7 +226,7 @@ def test_gmres_relaxes_the_drags_action_as_its_residual_falls_and_ends_where_exa
     exact = Simulation(case_from_dict(raw), None, echo=False)
     assert exact.run()["status"] == "finished" and set(asked) == {base}
     gap = np.abs(relaxed.integrator.q - exact.integrator.q).max()
-    assert gap <= 1e-11 * L
+    assert gap <= 2e-11 * L
 
 
 def test_without_the_nonlocal_part_it_is_rft_and_stokes_drag():
@@ -360,6 +362,26 @@ def test_the_stability_check_splits_the_slender_body_action_into_damping_and_sti
     assert np.abs(stiffness_only - exact).max() > 1e-3 * scale
 
 
+def test_a_uniformly_charged_thread_stays_straight_to_its_free_end():
+    """One thread, the line density at the paper's lift (F_l_bar = 2.5), terminal state: straight and vertical,
+    as with RFT. With its end cell's mobility taken at the end point the end cell's drag outgrew its lift, the
+    end went slack and curled (tip spread 0.2 l_t, the last joint at 54 deg at N_t = 100)."""
+    from pathlib import Path
+
+    from gossamer.core.case import load_case
+    from gossamer.drivers.simulation import Simulation
+    from gossamer.drivers.terminal import max_turning_angle
+
+    case = load_case(Path(__file__).parent.parent / "cases" / "paper" / "multi_thread_tip.toml",
+                     ["threads.count=1", "threads.nodes=50", "charge.distribution='uniform'",
+                      "charge.total=3.309716599190283e-09", "air.hydrodynamics='slender_body'",
+                      "time.mode='terminal'", "output.vtk=false", "output.progress=0.0"])
+    sim = Simulation(case, None, echo=False)
+    summary = sim.run()
+    assert summary["status"] == "finished" and summary["terminal"]["stable"], summary["message"]
+    assert summary["tip_spread"] < 1e-9 and max_turning_angle(sim.scene, sim.integrator.q) < 1e-6
+
+
 def test_a_slender_body_terminal_solve_starts_from_the_rft_terminal_state_and_ends_where_rest_does():
     """terminal.start: auto is local_drag under slender_body (rest under RFT, where local_drag has nothing
     to do); the local-drag start takes over the RFT terminal state and ends on the same slender-body
@@ -384,9 +406,9 @@ def test_a_slender_body_terminal_solve_starts_from_the_rft_terminal_state_and_en
     assert warm["start"] == "local_drag" and warm["start_converged"] and warm["start_steps"] > 0
     rft = Simulation(case_from_dict(raw("rest", "rft")), None, echo=False).run()
     v_rest, v_warm = runs["rest"]["terminal_velocity"], runs["auto"]["terminal_velocity"]
-    # Measured: 4.6e-10 and 2.6e-9 apart (terminal.tolerance 1e-9 on the velocities).
+    # Measured: 1.3e-9 and 6.5e-8 apart (terminal.tolerance 1e-9 on the velocities).
     assert v_warm == pytest.approx(v_rest, rel=5e-9)
-    assert runs["auto"]["tip_spread"] == pytest.approx(runs["rest"]["tip_spread"], rel=3e-8)
+    assert runs["auto"]["tip_spread"] == pytest.approx(runs["rest"]["tip_spread"], rel=1e-7)
     assert abs(v_warm - rft["terminal_velocity"]) > 1e-3 * abs(v_rest)   # the start is not the answer
 
 

@@ -192,33 +192,45 @@ def test_no_convergence_within_max_steps_fails_with_what_it_reached(tmp_path):
 
 def test_a_march_that_halves_neither_measure_for_stall_steps_has_stalled():
     """Stall counts the steps since the mismatch or the residual last halved; a flat run stops after exactly
-    that many, a converging one never, and 0 never stops."""
-    from gossamer.drivers.stall import Stall
+    that many once they span STALL_TIMES relaxation times, a converging one never, and 0 never stops."""
+    from gossamer.drivers.stall import STALL_TIMES, Stall
 
     stall = Stall(4)
-    assert not any(stall.stalled(k, 0.2, 0.5 ** k, 1.0) for k in range(30))  # the mismatch halves every step
-    assert not any(stall.stalled(k, 0.2, 1.0, 0.4 ** k) for k in range(30))  # the residual does
+    assert not any(stall.stalled(k, 1.0, 0.2, 0.5 ** k, 1.0, 0.0) for k in range(30))  # the mismatch halves every step
+    assert not any(stall.stalled(k, 1.0, 0.2, 1.0, 0.4 ** k, 0.0) for k in range(30))  # the residual does
     stall = Stall(4)
-    flat = [stall.stalled(k, 0.2 + 1e-4 * k, 0.02 + 0.005 * (-1) ** k, 1e-4) for k in range(6)]
+    flat = [stall.stalled(k, 0.5 + 0.1 * k, 0.2 + 1e-4 * k, 0.02 + 0.005 * (-1) ** k, 1e-4, 0.0) for k in range(6)]
     assert flat == [False, False, False, False, True, True]  # the first sets the mark; four more stall
-    assert stall.ranges() == {"pseudo_time": [1, 5], "v_z": [0.2001, 0.2005], "velocity_mismatch": [0.015, 0.025],
-                              "steady_residual": [1e-4, 1e-4]}
-    assert "last 5 pseudo-time steps (pseudo-time 1 to 5 s) v_z stayed between 0.2001 and 0.2005" in stall.message()
+    assert stall.ranges() == {"pseudo_time": [1, 5], "dt": [0.6, 1.0], "v_z": [0.2001, 0.2005],
+                              "velocity_mismatch": [0.015, 0.025], "steady_residual": [1e-4, 1e-4]}
+    assert ("last 5 pseudo-time steps (pseudo-time 1 to 5 s, dt 0.6 to 1 s) v_z stayed between 0.2001 and 0.2005"
+            in stall.message())
     assert "mismatch between 0.015 and 0.025" in stall.message() and "terminal.stall_steps" in stall.message()
     stall = Stall(4)
-    seen = [stall.stalled(k, 0.2, m, 1.0) for k, m in enumerate([1.0, 0.9, 0.8, 0.7, 0.45, 0.4, 0.3, 0.25, 0.24])]
+    seen = [stall.stalled(k, 1.0, 0.2, m, 1.0, 0.0) for k, m in enumerate([1.0, 0.9, 0.8, 0.7, 0.45, 0.4, 0.3, 0.25, 0.24])]
     assert seen == [False] * 8 + [True]  # each halving (0.45 <= 0.5, 0.2 not yet) starts the count again
     stall = Stall(0)
-    assert not any(stall.stalled(k, 0.2, 1.0, 1.0) for k in range(100))
+    assert not any(stall.stalled(k, 1.0, 0.2, 1.0, 1.0, 0.0) for k in range(100))
+    # After the mark, steps of 1 s span 100 s after 100 of them (the first one's own dt included): with a
+    # relaxation time of 100 s / STALL_TIMES that is the first stall.
+    stall = Stall(4)
+    seen = [stall.stalled(k + 1.0, 1.0, 0.2, 1.0, 1.0, 100.0 / STALL_TIMES) for k in range(102)]
+    assert not any(seen[:100]) and seen[100] and seen[101]
 
 
-def test_a_stalled_march_stops_early_and_says_why(tmp_path):
-    """A pseudo-time step held at 1 ms cannot relax a 2-thread bundle within 5 steps: the solve stops as
-    stalled after 5 steps without halving, long before terminal.max_steps, with the state written."""
+def test_a_stalled_march_stops_early_and_says_why(tmp_path, monkeypatch):
+    """A pseudo-time step held at 1 ms cannot relax a 2-thread bundle within 5 steps: with no least span
+    (STALL_TIMES = 0) the solve stops as stalled after 5 steps without halving, long before
+    terminal.max_steps, with the state written. With the default span (20 l_t/|V|, about 30 s here) 30 such
+    steps (30 ms) are no stall."""
+    import gossamer.drivers.stall as stall_module
+
     out = tmp_path / "run"
     raw = raw_case({"model": "uniform", "E0": 1.0e4}, 2.5e-9, count=2, nodes=10,
                    terminal={"dt_max": 1e-3, "stall_steps": 5, "stability": False}, time={"dt_initial": 1e-3})
-    _, summary = solve(raw, out)
+    with monkeypatch.context() as patch:
+        patch.setattr(stall_module, "STALL_TIMES", 0.0)
+        _, summary = solve(raw, out)
     assert summary["status"] == "failed" and summary["terminal"]["stalled"]
     assert summary["message"].startswith("terminal solve stalled: over the last 5 pseudo-time steps")
     assert summary["steps"] < 100 and summary["rejected_steps"] == 0
@@ -231,12 +243,14 @@ def test_a_stalled_march_stops_early_and_says_why(tmp_path):
     assert min(mismatch[1:]) > 0.5 * mismatch[0]  # what the message claims, in the table
     window = saved["terminal"]["stall_window"]
     assert window["velocity_mismatch"] == [min(mismatch[1:]), max(mismatch[1:])]
+    assert window["dt"] == [1e-3, 1e-3]  # held at terminal.dt_max: why nothing relaxes
     assert window["v_z"] == [min(float(r["vz"]) for r in rows[-5:]), max(float(r["vz"]) for r in rows[-5:])]
-    # The same solve without the early stop goes on to terminal.max_steps.
-    raw["terminal"].update(stall_steps=0, max_steps=summary["steps"] + 10)
-    _, full = solve(raw)
-    assert full["status"] == "failed" and "terminal.max_steps" in full["message"]
-    assert not full["terminal"]["stalled"] and full["terminal"]["stall_window"] is None
+    # The same solve without the early stop, or with the default least span, goes on to terminal.max_steps.
+    for stall_steps in (0, 5):
+        raw["terminal"].update(stall_steps=stall_steps, max_steps=30)
+        _, full = solve(raw)
+        assert full["status"] == "failed" and "terminal.max_steps" in full["message"]
+        assert not full["terminal"]["stalled"] and full["terminal"]["stall_window"] is None
 
 
 def test_newton_failure_below_dt_min_fails_cleanly(tmp_path):

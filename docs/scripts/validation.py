@@ -188,7 +188,7 @@ def slender_body_thread() -> str:
         rft = hydro.filaments(100)[0]
         rft_drag = (rft.eta_par if direction == "axial" else rft.eta_perp) * hydro.L
         rows.append([direction, f"{reference * 1e6:.5f}", f"{hydro.cylinder_asymptote(direction) * 1e6:.5f}",
-                     f"{rft_drag * 1e6:.5f}", *(f"{100 * e:.2f} %" for e in errors)])
+                     f"{rft_drag * 1e6:.5f}", *(f"{100 * e:.4f} %" for e in errors)])
     return table(["motion", "panel model (uN at 1 m/s)", "cylinder asymptotics", "RFT (the paper's)",
                   "N_t = 50", "N_t = 100", "N_t = 200"], rows)
 

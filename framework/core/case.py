@@ -162,7 +162,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "dt_max": Key("float", 1e4, "s", "terminal mode: largest pseudo-time step", positive),
         "stall_steps": Key("int", 40, "-", "terminal mode: stop (failed, stalled) after this many pseudo-time "
                            "steps in which neither the velocity mismatch nor the steady residual halved, outside "
-                           "an escape (0: never)", at_least(0)),
+                           "an escape, spanning at least 20 l_t/|V| (0: never)", at_least(0)),
         "stability": Key("bool", True, "-", "terminal mode: check the state's slowest modes for stability and "
                          "leave an unstable state along its unstable mode"),
         "escapes": Key("int", 8, "-", "terminal mode: unstable states left before the solve stops at one "

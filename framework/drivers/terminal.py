@@ -321,7 +321,8 @@ class TerminalSolver:
                 dt, dt_cap, t_release, peak = 0.1 / rate, 0.5 / rate, integ.t + 5.0 / rate, 0.0
                 r_prev = None
                 continue
-            if dt_cap == math.inf and stall.stalled(integ.t, V[2], res.velocity_mismatch, res.steady_residual):
+            if dt_cap == math.inf and stall.stalled(integ.t, dt, V[2], res.velocity_mismatch,
+                                                     res.steady_residual, self.scene.reference_length / scale):
                 res.stalled, res.stall_window = True, stall.ranges()
                 res.message = stall.message()
                 return res

@@ -20,7 +20,13 @@ the integral over the cell outside |s' - s| < delta, and c_k the difference
 between the exact integral of 1/|s - s'| over the rest of a straight thread
 and what the discrete sum gives there (small: the sum integrates the
 neighbouring cells exactly). So a straight thread of uniform density gets
-Lighthill's velocity at every node to round-off. The spider node keeps RFT's
+Lighthill's velocity at every node to round-off. A free end's node sits at
+its cell's end, where the local integral (ln of the distance to the end)
+is far from its mean over the cell: there L_k is the mean over the cell's
+points of the integral over the cell and the rest of the thread, which adds
+ln(side/delta) - 1, so that the end cell moves at its mean velocity. At the
+end point instead, the end cells' drag came out half as large again and an
+isolated thread's total drag erred by 0.85 % at N_t = 100 (now 0.0075 %). The spider node keeps RFT's
 resistance of its half edges plus its body's Stokes drag as its local part
 (D_00 = 0) and acts on the threads as a point Stokeslet of its whole drag.
 
@@ -234,6 +240,9 @@ class Mobility:
             near = NearPairs(x, np.ascontiguousarray(neighbours), np.ascontiguousarray(self.share[nodes]),
                              self.inner, self.outer)
             discrete[chain] = near.induced(x, F)[nodes != self.hub, 2] / 2.0
+        # A free end's node: the mean over its cell's points (module docstring).
+        end = self.on_thread & ((left <= 0) | (right <= 0))
+        lam += np.where(end, np.log(np.where(end, np.maximum(left, right), self.delta) / self.delta) - 1.0, 0.0)
         return np.where(self.on_thread, lam + exact - discrete, 0.0)
 
     def near_pairs(self, x):
