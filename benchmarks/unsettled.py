@@ -45,7 +45,7 @@ def march_on(sim, solver: TerminalSolver, dt: float, steps: int, say=print) -> d
         cone = shape.cone(integ.q)
         values = {"v_bar": float(V[2]) / v_charac, "tip_spread": cone["tip_spread"],
                   "cone_half_angle": cone["cone_half_angle"],
-                  "velocity_mismatch": solver.velocity_mismatch(max(float(np.linalg.norm(V)), solver.v_floor))}
+                  "velocity_mismatch": solver.velocity_mismatch(solver.velocity_scale(V))}
         for name in MEASURES:
             rows[name].append(values[name])
         saved["x"].append(scene.positions(integ.q).copy())

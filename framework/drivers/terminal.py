@@ -196,6 +196,10 @@ class TerminalSolver:
             self.recentre()
         return record
 
+    def velocity_scale(self, V: np.ndarray) -> float:
+        """s = max(|V|, the hover floor) (m/s): what the velocity mismatch and change are measured in."""
+        return max(float(np.linalg.norm(V)), self.v_floor)
+
     def velocity_mismatch(self, scale: float) -> float:
         """max_i |v_i - V - omega e_z x r_i| / scale: the nodes' velocities relative to the spider's, less
         their best-fit spin (:meth:`without_spin`)."""
@@ -270,7 +274,7 @@ class TerminalSolver:
             res.last_residual = record.residual
 
             V = integ.v[:3].copy()
-            scale = max(float(np.linalg.norm(V)), self.v_floor)
+            scale = self.velocity_scale(V)
             res.velocity_mismatch = self.velocity_mismatch(scale)
             res.velocity_change = float(np.linalg.norm(V - V_prev)) / scale
             res.steady_residual = self.steady_residual(V)
@@ -397,7 +401,7 @@ class TerminalSolver:
         v = self.uniform_velocity(V)
         pos = np.flatnonzero(self.scene.position_dof[asm.free])
         n = pos.size
-        sigma = max(float(np.linalg.norm(V)), self.v_floor) / self.scene.reference_length
+        sigma = self.velocity_scale(V) / self.scene.reference_length
         if n < 4:
             return np.zeros(0), np.zeros((n, 0)), pos, sigma
         s = shift * sigma

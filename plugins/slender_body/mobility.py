@@ -24,9 +24,7 @@ Lighthill's velocity at every node to round-off. A free end's node sits at
 its cell's end, where the local integral (ln of the distance to the end)
 is far from its mean over the cell: there L_k is the mean over the cell's
 points of the integral over the cell and the rest of the thread, which adds
-ln(side/delta) - 1, so that the end cell moves at its mean velocity. At the
-end point instead, the end cells' drag came out half as large again and an
-isolated thread's total drag erred by 0.85 % at N_t = 100 (now 0.0075 %). The spider node keeps RFT's
+ln(side/delta) - 1, so that the end cell moves at its mean velocity. The spider node keeps RFT's
 resistance of its half edges plus its body's Stokes drag as its local part
 (D_00 = 0) and acts on the threads as a point Stokeslet of its whole drag.
 
