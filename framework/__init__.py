@@ -45,6 +45,14 @@ Taylor-rate check on straight, bent and twisted states), ``fd_check``,
 ``scene_for``, ``term_force``.
 """
 
+import os as _os
+
+# The compiled kernels' threads are the parallelism (GOSSAMER_THREADS); a BLAS thread pool beside them only
+# spins (the dense work is 3 x 3 blocks, the LU sparse), so BLAS keeps one thread unless the environment
+# says otherwise. Numpy reads this when it is first imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    _os.environ.setdefault(_var, "1")
+
 from .core.vector_width import prefer_wide_vectors
 
 prefer_wide_vectors()  # before any compiled kernel: numba reads it when it first compiles

@@ -196,6 +196,22 @@ def test_the_near_pairs_derivative_is_the_derivative_of_their_closed_forms():
     assert np.abs(analytic - numeric).max() <= 1e-8 * np.abs(numeric).max()
 
 
+def test_the_tangents_derivative_is_the_derivative_of_the_tangents():
+    """Mobility.tangents(x, dx) (kernels.node_tangents) against central differences of the tangents, about
+    the bent 3-thread state with a hub of the test above: within 3e-9 of the largest entry (measured
+    8.2e-10, the differences' rounding); the tangents are unit vectors to round-off."""
+    term = SlenderBodyDrag(build_scene(case_from_dict(term_case())))
+    mob = term.mobility
+    rng = np.random.default_rng(5)
+    x = term.scene.positions(term.scene.q0) + 0.3 * mob.outer / 3.0 * rng.standard_normal((mob.n, 3))
+    dx = rng.standard_normal((mob.n, 3))
+    t, dt = mob.tangents(x, dx)
+    h = 1e-7 * mob.outer / 3.0
+    numeric = (mob.tangents(x + h * dx) - mob.tangents(x - h * dx)) / (2.0 * h)
+    assert np.abs(dt - numeric).max() <= 3e-9 * np.abs(numeric).max()
+    assert np.abs(np.linalg.norm(t, axis=1) - 1.0).max() <= 4 * np.finfo(float).eps
+
+
 def test_gmres_relaxes_the_drags_action_as_its_residual_falls_and_ends_where_exact_actions_do(monkeypatch):
     """Inexact Krylov (NewtonSolver.relaxed_action_rtol): within each GMRES solve the slender-body action is
     asked for ACTION_SHARE x ksp_rtol first and for up to RELAX_MAX times that as GMRES's residual falls.
@@ -567,6 +583,56 @@ def test_the_single_precision_stokeslet_sum_errs_by_round_off_of_the_pairs_not_o
     assert np.abs(single(plain, np.zeros_like(plain), 1.0, 1) - exact).max() / np.abs(exact).max() > 100 * error
 
 
+def test_the_action_sum_is_the_stokeslet_sum_of_one_force_plus_the_derivative_at_another():
+    """kernels.stokeslet_action_sum (one pass) against stokeslet_sum of G plus central differences of
+    stokeslet_sum of F along u, on the bundle of test_the_single_precision_... at the origin: within 5e-8
+    of the largest (measured 1.3e-8, the differences' rounding). Its single-precision twin, 3 km out,
+    within SINGLE_RTOL = 1e-6 of the largest of each sum, the error a solve using it accepts (measured
+    1.5e-7 and 3.8e-7); the same on one and two threads."""
+    import numba
+    from gossamer_plugins.coulomb.direct import high_low
+    from gossamer_plugins.slender_body.kernels import (stokeslet_action_sum, stokeslet_action_sum_single,
+                                                       stokeslet_sum)
+
+    x, G = bundle(origin=(0.0, 0.0, 0.0))   # differences of positions 3 km out would round at 5e-13 m
+    n = x.shape[0]
+    rng = np.random.default_rng(4)
+    F, u = rng.standard_normal(x.shape) * 1e-9, rng.standard_normal(x.shape) * 1e-3
+
+    def point_sum(y, forces):
+        out = np.empty((3, n))
+        stokeslet_sum(*np.ascontiguousarray(y.T), *np.ascontiguousarray(forces.T), out)
+        return out
+
+    h = 1e-6   # along u (|u| < 5e-3): 5 nm against the closest pairs' 77 um
+    derivative = (point_sum(x + h * u, F) - point_sum(x - h * u, F)) / (2.0 * h)
+    fused = np.empty((3, n))
+    stokeslet_action_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(G.T), *np.ascontiguousarray(F.T),
+                         *np.ascontiguousarray(u.T), fused)
+    assert np.abs(fused - point_sum(x, G) - derivative).max() <= 5e-8 * np.abs(derivative).max()
+
+    high, low, span = high_low(x + np.array([100.0, 50.0, 3000.0]), np.float32)   # the sums do not move
+    scaled = [np.ascontiguousarray((a / np.abs(a).max()).T, dtype=np.float32) for a in (G, F, u)]
+
+    def single(threads):
+        out = np.empty((6, n))
+        before = numba.get_num_threads()
+        try:
+            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+            stokeslet_action_sum_single(*high, *low, *scaled[0], *scaled[1], *scaled[2], out)
+        finally:
+            numba.set_num_threads(before)
+        return out
+
+    one = single(1)
+    g_part = one[:3] * np.abs(G).max() / span
+    d_part = one[3:] * np.abs(F).max() * np.abs(u).max() / span ** 2
+    exact_g = point_sum(x, G)
+    assert np.abs(g_part - exact_g).max() <= 1e-6 * np.abs(exact_g).max()
+    assert np.abs(d_part - (fused - exact_g)).max() <= 1e-6 * np.abs(fused - exact_g).max()
+    assert np.array_equal(one, single(2))
+
+
 def test_a_solve_that_accepts_1e_6_or_more_runs_in_single_precision_and_meets_its_tolerance(monkeypatch):
     """Mobility.solve at rtol 1e-6 sums the point Stokeslets in single precision (and only then), and its
     drags meet that tolerance in the double-precision system: |(I + R D) z - b| <= 2e-6 |b| (GMRES's 1e-6
@@ -594,30 +660,45 @@ def test_a_solve_that_accepts_1e_6_or_more_runs_in_single_precision_and_meets_it
     assert np.abs(loose - precise).max() <= 2.0 * mob.SINGLE_RTOL * np.abs(precise).max()
 
 
-def test_single_precision_actions_end_where_double_precision_ones_do(monkeypatch):
+@pytest.mark.parametrize("path", ["augmented", "nested"])
+def test_single_precision_actions_end_where_double_precision_ones_do(monkeypatch, path):
     """The march of test_gmres_relaxes_... with the actions' point Stokeslets in single precision (Newton's
-    GMRES asks for 1e-5 and more) against double precision: the same Newton iterations, and both converged
-    Newton solves 3.5e-11 m apart here; the bound is 1e-10 l_t (5e-11 m)."""
+    GMRES asks for 1e-5 and more: the nested solves' tolerance, the augmented systems' ``rtol``) against
+    double precision: the same Newton iterations, and both converged Newton solves 1.8e-12 m (augmented)
+    and 3.5e-12 m (nested) apart here; the bound is 2e-11 l_t (1e-11 m)."""
     import gossamer_plugins.slender_body.mobility as mob
     from gossamer.drivers.simulation import Simulation
 
-    raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0}, **NESTED}
+    raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0},
+           **(NESTED if path == "nested" else {})}
+    asked = []
+    action_residual = Mobility.action_residual
+    monkeypatch.setattr(Mobility, "action_residual",
+                        lambda self, *a, **k: asked.append(a[-1] if len(a) == 8 else k.get("single", False))
+                        or action_residual(self, *a, **k))
     single = Simulation(case_from_dict(raw), None, echo=False)
     assert single.solver.action_rtol >= mob.SINGLE_RTOL
     first = single.run()
+    assert asked and all(asked)
     monkeypatch.setattr(mob, "SINGLE_RTOL", np.inf)
+    if path == "augmented":
+        import gossamer_plugins.slender_body.term as term
+
+        monkeypatch.setattr(term, "SINGLE_RTOL", np.inf)
+    asked.clear()
     double = Simulation(case_from_dict(raw), None, echo=False)
     second = double.run()
+    assert asked and not any(asked)
     assert first["status"] == second["status"] == "finished"
     assert first["newton_iterations"] == second["newton_iterations"]
-    assert np.abs(single.integrator.q - double.integrator.q).max() <= 1e-10 * L
+    assert np.abs(single.integrator.q - double.integrator.q).max() <= 2e-11 * L
 
 
 def test_newtons_linear_solves_iterate_on_the_drags_unknowns_and_end_where_nested_solves_do(monkeypatch):
     """By default Newton's KSP is gossamer.solve.augmented.AugmentedKSP: GMRES on the displacements and the
     drags' unknowns together, so no inner drag solve runs in a Jacobian action. A march of 0.02 s ends where
-    the nested solves (NESTED) end: both converged Newton solves, 3.1e-11 m apart here; the bound is 1e-10
-    l_t (5e-11 m), as for single-precision actions."""
+    the nested solves (NESTED) end: both converged Newton solves, 3.9e-11 m apart here; the bound is 1e-10
+    l_t (5e-11 m)."""
     from gossamer.drivers.simulation import Simulation
     from gossamer.solve.augmented import AugmentedKSP
 

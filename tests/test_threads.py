@@ -109,3 +109,17 @@ def test_a_run_gives_the_same_history_on_one_and_two_threads(tmp_path):
         assert f"compiled kernels' threads: {count} (GOSSAMER_THREADS={count})" in done.stderr
         histories[count] = (out / "history.csv").read_text()
     assert histories["1"] == histories["2"]
+
+
+def test_blas_keeps_one_thread_unless_the_environment_says_otherwise():
+    """``import gossamer`` before numpy holds BLAS to one thread (its pool only spins beside the kernels'
+    threads: S8t with slender-body drag spent 6.7 s of system time in 10 s of wall time without it); a value
+    the environment gives stays."""
+    probe = ("import os, gossamer, numpy; print(os.environ['OPENBLAS_NUM_THREADS'], "
+             "os.environ['OMP_NUM_THREADS'])")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    held = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert held.stdout.split() == ["1", "1"]
+    given = subprocess.run([sys.executable, "-c", probe], env={**env, "OPENBLAS_NUM_THREADS": "3"},
+                           capture_output=True, text=True, check=True)
+    assert given.stdout.split() == ["3", "1"]

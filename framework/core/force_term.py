@@ -218,11 +218,13 @@ class ActionSystem:
     ``size`` is the number of unknowns z, ``scale`` their typical magnitude (a float or one per unknown;
     the solver iterates on z/scale and weighs the constraint by 1/scale). ``precondition(r)`` returns an
     approximation of A^-1 r. Both ``action`` and ``constraint`` are linear in (dq, z); ``action`` returns
-    one entry per stencil block as :meth:`MatrixFreeTerm.jacobian_action` does.
+    one entry per stencil block as :meth:`MatrixFreeTerm.jacobian_action` does. ``rtol`` is the relative
+    error the solver accepts of both products (it sets it before it asks for them; 0: to round-off).
     """
 
     size: int = 0
     scale: float | np.ndarray = 1.0
+    rtol: float = 0.0
 
     def action(self, dq: np.ndarray, z: np.ndarray) -> list:
         raise NotImplementedError

@@ -69,6 +69,7 @@ class AugmentedSolve:
                                                                      rtol=self.action_rtol))[rows]
         constraints = []
         for (term, system), z, scale in zip(self.systems, zs, self.scales):
+            system.rtol = self.action_rtol
             top = top + asm.gather_action(term, system.action(dq, z))[rows]
             constraints.append(system.constraint(dq, z) / scale)
         return np.concatenate([top, *constraints])
@@ -101,6 +102,7 @@ class AugmentedSolve:
                                                                             rtol=self.action_rtol)))[rows]
         constraints = []
         for (term, mine), (_, theirs), z, scale in zip(self.systems, other.systems, zs, self.scales):
+            mine.rtol = theirs.rtol = self.action_rtol
             if not term.action_damps:
                 constraints.append(np.zeros(mine.size))
                 continue

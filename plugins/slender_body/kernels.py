@@ -16,7 +16,7 @@ the sum and its derivatives are continuous. A source with no neighbours
 :func:`pair_derivatives` is the near pairs' sum differentiated along a
 displacement at fixed forces, forward mode: every quantity of the closed
 forms carries its derivative (the exact Jacobian action, to round-off);
-:func:`stokeslet_gradient_sum` is the point sum's.
+:func:`stokeslet_action_sum` adds the point sum's to the point sum of other forces, in one pass.
 Units: positions in m, forces in N, out in N/m.
 """
 
@@ -36,30 +36,23 @@ def _dot(a, b):
 
 
 @njit(inline="always", **NEAR)
-def _half_edge_geometry(xk, xj, xn, dk, dj, dn):
-    """The half edge x_j -> (x_j + x_n)/2 seen from x_k: its unit tangent t, x_k's offset p normal to it,
-    the integrals A0, I1, I2, I3 of 1/r, u/r^3, u^2/r^3, 1/r^3 along it (r^2 = |p|^2 + u^2), its length,
-    the distance from x_k to it; then the derivatives of the first seven along the displacements dk,
-    dj, dn of the three points (zero displacements: the compiler drops them)."""
-    e = (0.5 * (xn[0] - xj[0]), 0.5 * (xn[1] - xj[1]), 0.5 * (xn[2] - xj[2]))
-    de = (0.5 * (dn[0] - dj[0]), 0.5 * (dn[1] - dj[1]), 0.5 * (dn[2] - dj[2]))
-    length = np.sqrt(_dot(e, e))
-    dlength = _dot(e, de) / length
-    t = (e[0] / length, e[1] / length, e[2] / length)
-    dt = ((de[0] - t[0] * dlength) / length, (de[1] - t[1] * dlength) / length, (de[2] - t[2] * dlength) / length)
-    R = (xk[0] - xj[0], xk[1] - xj[1], xk[2] - xj[2])
-    dR = (dk[0] - dj[0], dk[1] - dj[1], dk[2] - dj[2])
+def _half_edge_integrals(R, dR, r, dr, t, dt, length, dlength):
+    """The half edge from x_j along the unit tangent t, ``length`` long, seen from x_k = x_j + R (r = |R|):
+    x_k's offset p normal to it, the integrals A0, I1, I2, I3 of 1/r, u/r^3, u^2/r^3, 1/r^3 along it
+    (r^2 = |p|^2 + u^2) and the distance from x_k to it; then the derivatives of the first five along
+    the displacements dR of R and dt, dlength of the half edge (dr = d|R|; zero displacements: the
+    compiler drops them)."""
     a = _dot(R, t)
     da = _dot(dR, t) + _dot(R, dt)
     p = (R[0] - a * t[0], R[1] - a * t[1], R[2] - a * t[2])
     dp = (dR[0] - da * t[0] - a * dt[0], dR[1] - da * t[1] - a * dt[1], dR[2] - da * t[2] - a * dt[2])
     b2 = _dot(p, p)
     db2 = 2.0 * _dot(p, dp)
+    # The half edge starts at x_j: its near end is r from x_k.
     u1, u2 = -a, length - a
     du1, du2 = -da, dlength - da
-    r1 = np.sqrt(b2 + u1 * u1)
+    r1, dr1 = r, dr
     r2 = np.sqrt(b2 + u2 * u2)
-    dr1 = (0.5 * db2 + u1 * du1) / r1
     dr2 = (0.5 * db2 + u2 * du2) / r2
     # Forms free of cancellation where the half edge lies on one side of x_k's foot point (b may vanish there).
     if u1 >= 0.0:
@@ -71,8 +64,9 @@ def _half_edge_geometry(xk, xj, xn, dk, dj, dn):
     else:
         A0 = np.log((u2 + r2) * (r1 - u1) / b2)
         dA0 = (du2 + dr2) / (u2 + r2) + (dr1 - du1) / (r1 - u1) - db2 / b2
-    ends = u2 / r2 - u1 / r1
-    dends = (du2 * r2 - u2 * dr2) / (r2 * r2) - (du1 * r1 - u1 * dr1) / (r1 * r1)
+    inv1, inv2 = 1.0 / r1, 1.0 / r2
+    ends = u2 * inv2 - u1 * inv1
+    dends = (du2 - u2 * dr2 * inv2) * inv2 - (du1 - u1 * dr1 * inv1) * inv1
     if u1 * u2 > 0.0:
         den = (u2 * r1 + u1 * r2) * r1 * r2
         dden = ((du2 * r1 + u2 * dr1 + du1 * r2 + u1 * dr2) * r1 * r2
@@ -82,23 +76,36 @@ def _half_edge_geometry(xk, xj, xn, dk, dj, dn):
     else:
         I3 = ends / b2
         dI3 = (dends - I3 * db2) / b2
-    I1 = 1.0 / r1 - 1.0 / r2
-    dI1 = dr2 / (r2 * r2) - dr1 / (r1 * r1)
+    I1 = inv1 - inv2
+    dI1 = dr2 * inv2 * inv2 - dr1 * inv1 * inv1
     I2 = A0 - ends
     dI2 = dA0 - dends
     if u1 <= 0.0 <= u2:
         d = np.sqrt(b2)
     else:
         d = min(r1, r2)
-    return (t, p, A0, I1, I2, I3, length, d), (dt, dp, dA0, dI1, dI2, dI3, dlength)
+    return (p, A0, I1, I2, I3, d), (dp, dA0, dI1, dI2, dI3)
 
 
 @njit(inline="always", **NEAR)
-def _half_edge(xk, xj, xn, dk, dj, dn, g_share, Fj, out, dout):
-    """Add the velocity (times 8 pi mu) of the half edge x_j -> (x_j + x_n)/2 carrying g_share F_j, at x_k,
-    to out, and its derivative along the displacements dk, dj, dn at fixed F_j to dout."""
-    (t, p, A0, I1, I2, I3, length, _), (dt, dp, dA0, dI1, dI2, dI3, dlength) = _half_edge_geometry(
-        xk, xj, xn, dk, dj, dn)
+def _half_edge_tangent(xj, xn, dj, dn):
+    """The half edge x_j -> (x_j + x_n)/2: its unit tangent t and length, and their derivatives along the
+    displacements dj, dn."""
+    e = (0.5 * (xn[0] - xj[0]), 0.5 * (xn[1] - xj[1]), 0.5 * (xn[2] - xj[2]))
+    de = (0.5 * (dn[0] - dj[0]), 0.5 * (dn[1] - dj[1]), 0.5 * (dn[2] - dj[2]))
+    length = np.sqrt(_dot(e, e))
+    dlength = _dot(e, de) / length
+    t = (e[0] / length, e[1] / length, e[2] / length)
+    dt = ((de[0] - t[0] * dlength) / length, (de[1] - t[1] * dlength) / length, (de[2] - t[2] * dlength) / length)
+    return t, length, dt, dlength
+
+
+@njit(inline="always", **NEAR)
+def _half_edge(R, dR, r, dr, t, dt, length, dlength, g_share, Fj, out, dout):
+    """Add the velocity (times 8 pi mu) at x_k = x_j + R of the half edge from x_j along t carrying g_share
+    F_j to out, and its derivative along dR, dt, dlength at fixed F_j to dout (_half_edge_integrals)."""
+    (p, A0, I1, I2, I3, _), (dp, dA0, dI1, dI2, dI3) = _half_edge_integrals(R, dR, r, dr, t, dt, length,
+                                                                              dlength)
     s = g_share / length
     ds = -s * dlength / length
     g = (s * Fj[0], s * Fj[1], s * Fj[2])
@@ -236,8 +243,8 @@ def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, 
             m = neighbours[j, side]
             if m < 0:
                 continue
-            (t, q, A0, I1, I2, I3, length, d), _ = _half_edge_geometry(xk, xj, (x[m, 0], x[m, 1], x[m, 2]),
-                                                                       ZERO, ZERO, ZERO)
+            t, length, _, _ = _half_edge_tangent(xj, (x[m, 0], x[m, 1], x[m, 2]), ZERO, ZERO)
+            (q, A0, I1, I2, I3, d), _ = _half_edge_integrals(R, ZERO, r, 0.0, t, ZERO, length, 0.0)
             best = min(best, d)
             c = w * share[j, side] / length
             for a in range(3):
@@ -252,30 +259,45 @@ def pair_derivatives(x, dx, start, source, neighbours, share, inner, outer, F, o
     """out[k] += d/dx (sum over k's near pairs of w(r) (C - S(r)) F_j) dx at fixed F: the near pairs'
     part of the Jacobian action (N/m per unit of dx, m)."""
     n = start.shape[0] - 1
+    tangent, dtangent = np.zeros((n, 2, 3)), np.zeros((n, 2, 3))
+    length, dlength = np.ones((n, 2)), np.zeros((n, 2))
+    _half_edge_tangents(x, dx, neighbours, tangent, dtangent, length, dlength)
     for task in prange((n + NODES_PER_TASK - 1) // NODES_PER_TASK):
-        _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, outer, F, out,
-                                task * NODES_PER_TASK, min(n, (task + 1) * NODES_PER_TASK))
+        _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, outer, F, tangent, dtangent,
+                                length, dlength, out, task * NODES_PER_TASK, min(n, (task + 1) * NODES_PER_TASK))
 
 
 @njit(**NEAR)
-def _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, outer, F, out, first, stop):
+def _half_edge_tangents(x, dx, neighbours, tangent, dtangent, length, dlength):
+    """Every node's half edges' unit tangents (n, 2, 3) and lengths (n, 2), and their derivatives along dx,
+    into the arrays given (_half_edge_tangent; sides without a neighbour are left as they are)."""
+    for j in range(x.shape[0]):
+        for side in range(2):
+            m = neighbours[j, side]
+            if m >= 0:
+                t, le, dt, dle = _half_edge_tangent((x[j, 0], x[j, 1], x[j, 2]), (x[m, 0], x[m, 1], x[m, 2]),
+                                                    (dx[j, 0], dx[j, 1], dx[j, 2]), (dx[m, 0], dx[m, 1], dx[m, 2]))
+                for i in range(3):
+                    tangent[j, side, i], dtangent[j, side, i] = t[i], dt[i]
+                length[j, side], dlength[j, side] = le, dle
+
+
+@njit(**NEAR)
+def _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, outer, F, tangent, dtangent, length,
+                            dlength, out, first, stop):
     """The targets first <= k < stop of :func:`pair_derivatives`."""
     cell, dcell, acc = np.zeros(3), np.zeros(3), np.zeros(3)
     for k in range(first, stop):
-        xk = (x[k, 0], x[k, 1], x[k, 2])
-        dk = (dx[k, 0], dx[k, 1], dx[k, 2])
         acc[:] = 0.0
         for p in range(start[k], start[k + 1]):
             j = source[p]
-            xj = (x[j, 0], x[j, 1], x[j, 2])
-            dj = (dx[j, 0], dx[j, 1], dx[j, 2])
+            R = (x[k, 0] - x[j, 0], x[k, 1] - x[j, 1], x[k, 2] - x[j, 2])
+            dR = (dx[k, 0] - dx[j, 0], dx[k, 1] - dx[j, 1], dx[k, 2] - dx[j, 2])
             Fj = (F[j, 0], F[j, 1], F[j, 2])
-            R = (xk[0] - xj[0], xk[1] - xj[1], xk[2] - xj[2])
-            dR = (dk[0] - dj[0], dk[1] - dj[1], dk[2] - dj[2])
             r = np.sqrt(_dot(R, R))
-            dr = _dot(R, dR) / r
-            w, dw_dr = _blend(r, inner, outer)
             inv = 1.0 / r
+            dr = _dot(R, dR) * inv
+            w, dw_dr = _blend(r, inner, outer)
             dinv = -dr * inv * inv
             RF = _dot(R, Fj)
             c3 = RF * inv * inv * inv
@@ -284,10 +306,10 @@ def _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, oute
                 cell[i] = -(inv * Fj[i] + c3 * R[i])
                 dcell[i] = -(dinv * Fj[i] + dc3 * R[i] + c3 * dR[i])
             for side in range(2):
-                m = neighbours[j, side]
-                if m >= 0:
-                    _half_edge(xk, xj, (x[m, 0], x[m, 1], x[m, 2]), dk, dj, (dx[m, 0], dx[m, 1], dx[m, 2]),
-                               share[j, side], Fj, cell, dcell)
+                if neighbours[j, side] >= 0:
+                    _half_edge(R, dR, r, dr, (tangent[j, side, 0], tangent[j, side, 1], tangent[j, side, 2]),
+                               (dtangent[j, side, 0], dtangent[j, side, 1], dtangent[j, side, 2]), length[j, side],
+                               dlength[j, side], share[j, side], Fj, cell, dcell)
             for i in range(3):
                 acc[i] += w * dcell[i] + dw_dr * dr * cell[i]
         out[k, 0] += acc[0]
@@ -296,36 +318,135 @@ def _pair_derivatives_range(x, dx, start, source, neighbours, share, inner, oute
 
 
 @njit(parallel=True, **FAST)
-def stokeslet_gradient_sum(px, py, pz, fx, fy, fz, dx, dy, dz, out):
-    """out[:, k] = sum_{j != k} (d/dr S(r) F_j) (dx_k - dx_j), r = x_k - x_j: the point sum's derivative.
+def stokeslet_action_sum(px, py, pz, gx, gy, gz, fx, fy, fz, ux, uy, uz, out):
+    """out[:, k] = sum_{j != k} S(r) G_j + (d/dr S(r) F_j) (u_k - u_j), r = x_k - x_j: the point sum of
+    forces G and its derivative along displacements u at forces F, in one pass (N/m).
 
-    d(S F) = [F (-r.u) + u (r.F) + r (u.F)]/|r|^3 - 3 r (r.F)(r.u)/|r|^5 for u = dx_k - dx_j.
+    d(S F) = [F (-r.v) + v (r.F) + r (v.F)]/|r|^3 - 3 r (r.F)(r.v)/|r|^5 for v = u_k - u_j. Each row is
+    summed by one thread in a fixed order: the same for any thread count.
     """
     n = px.shape[0]
     for k in prange(n):
         xk, yk, zk = px[k], py[k], pz[k]
-        uk0, uk1, uk2 = dx[k], dy[k], dz[k]
-        a0 = 0.0
-        a1 = 0.0
-        a2 = 0.0
+        uk0, uk1, uk2 = ux[k], uy[k], uz[k]
+        a0 = a1 = a2 = 0.0
         for j in range(n):
             if j == k:
                 continue
             rx, ry, rz = xk - px[j], yk - py[j], zk - pz[j]
-            u0, u1, u2 = uk0 - dx[j], uk1 - dy[j], uk2 - dz[j]
+            v0, v1, v2 = uk0 - ux[j], uk1 - uy[j], uk2 - uz[j]
             inv = 1.0 / np.sqrt(rx * rx + ry * ry + rz * rz)
             inv2 = inv * inv
             inv3 = inv2 * inv
-            ru = rx * u0 + ry * u1 + rz * u2
+            rG = (rx * gx[j] + ry * gy[j] + rz * gz[j]) * inv3
+            rv = rx * v0 + ry * v1 + rz * v2
             rF = rx * fx[j] + ry * fy[j] + rz * fz[j]
-            uF = u0 * fx[j] + u1 * fy[j] + u2 * fz[j]
-            c = -3.0 * rF * ru * inv2
-            a0 += (-ru * fx[j] + u0 * rF + rx * uF + c * rx) * inv3
-            a1 += (-ru * fy[j] + u1 * rF + ry * uF + c * ry) * inv3
-            a2 += (-ru * fz[j] + u2 * rF + rz * uF + c * rz) * inv3
+            vF = v0 * fx[j] + v1 * fy[j] + v2 * fz[j]
+            c = -3.0 * rF * rv * inv2
+            a0 += inv * gx[j] + rG * rx + (-rv * fx[j] + v0 * rF + rx * vF + c * rx) * inv3
+            a1 += inv * gy[j] + rG * ry + (-rv * fy[j] + v1 * rF + ry * vF + c * ry) * inv3
+            a2 += inv * gz[j] + rG * rz + (-rv * fz[j] + v2 * rF + rz * vF + c * rz) * inv3
         out[0, k] = a0
         out[1, k] = a1
         out[2, k] = a2
+
+
+@njit(parallel=True, **FAST)
+def stokeslet_action_sum_single(hx, hy, hz, lx, ly, lz, gx, gy, gz, fx, fy, fz, ux, uy, uz, out):
+    """:func:`stokeslet_action_sum` in single precision: out (6, n) float64, the forces' sum (rows 0-2) and
+    the derivative's (rows 3-5) in the units below.
+
+    Positions as in :func:`stokeslet_sum_single`; G, F and u float32 in units of their largest entries.
+    Rows 0-2 times G_max/span and rows 3-5 times F_max u_max/span^2 are the two sums in N/m. Partial sums
+    over PARTIAL partners in float32, added in float64; the same for any thread count.
+    """
+    n = hx.shape[0]
+    zero, one, three = np.float32(0.0), np.float32(1.0), np.float32(3.0)
+    for k in prange(n):
+        xk, yk, zk, xl, yl, zl = hx[k], hy[k], hz[k], lx[k], ly[k], lz[k]
+        uk0, uk1, uk2 = ux[k], uy[k], uz[k]
+        a0 = a1 = a2 = d0 = d1 = d2 = 0.0
+        for first in range(0, n, PARTIAL):
+            stop = min(first + PARTIAL, n)
+            # As slices, indexed from 0: the compiler then vectorises the loop.
+            jx, jy, jz, jxl, jyl, jzl = hx[first:stop], hy[first:stop], hz[first:stop], lx[first:stop], \
+                ly[first:stop], lz[first:stop]
+            sx, sy, sz = gx[first:stop], gy[first:stop], gz[first:stop]
+            tx, ty, tz = fx[first:stop], fy[first:stop], fz[first:stop]
+            wx, wy, wz = ux[first:stop], uy[first:stop], uz[first:stop]
+            own = k - first
+            b0 = b1 = b2 = e0 = e1 = e2 = zero
+            for j in range(stop - first):
+                rx = (xk - jx[j]) + (xl - jxl[j])
+                ry = (yk - jy[j]) + (yl - jyl[j])
+                rz = (zk - jz[j]) + (zl - jzl[j])
+                inv = one / np.sqrt(rx * rx + ry * ry + rz * rz) if j != own else zero
+                inv2 = inv * inv
+                inv3 = inv2 * inv
+                v0, v1, v2 = uk0 - wx[j], uk1 - wy[j], uk2 - wz[j]
+                rG = (rx * sx[j] + ry * sy[j] + rz * sz[j]) * inv3
+                rv = rx * v0 + ry * v1 + rz * v2
+                rF = rx * tx[j] + ry * ty[j] + rz * tz[j]
+                vF = v0 * tx[j] + v1 * ty[j] + v2 * tz[j]
+                c = -three * rF * rv * inv2
+                b0 += inv * sx[j] + rG * rx
+                b1 += inv * sy[j] + rG * ry
+                b2 += inv * sz[j] + rG * rz
+                e0 += (-rv * tx[j] + v0 * rF + rx * vF + c * rx) * inv3
+                e1 += (-rv * ty[j] + v1 * rF + ry * vF + c * ry) * inv3
+                e2 += (-rv * tz[j] + v2 * rF + rz * vF + c * rz) * inv3
+            a0 += b0
+            a1 += b1
+            a2 += b2
+            d0 += e0
+            d1 += e1
+            d2 += e2
+        out[0, k] = a0
+        out[1, k] = a1
+        out[2, k] = a2
+        out[3, k] = d0
+        out[4, k] = d1
+        out[5, k] = d2
+
+
+@njit(inline="always", **NEAR)
+def _add_unit(e0, e1, e2, d0, d1, d2, acc, k):
+    """acc[k, :3] += e/|e|, acc[k, 3:] += its derivative (I - u u^T) d/|e| along d (u = e/|e|)."""
+    inv = 1.0 / np.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+    u0, u1, u2 = e0 * inv, e1 * inv, e2 * inv
+    ud = u0 * d0 + u1 * d1 + u2 * d2
+    acc[k, 0] += u0
+    acc[k, 1] += u1
+    acc[k, 2] += u2
+    acc[k, 3] += (d0 - u0 * ud) * inv
+    acc[k, 4] += (d1 - u1 * ud) * inv
+    acc[k, 5] += (d2 - u2 * ud) * inv
+
+
+@njit(**NEAR)
+def node_tangents(x, dx, prev, next_, hub, hub_first, t, dt):
+    """Node tangents t (n, 3), the normalised sum s of the unit vectors of a node's edges (at the hub, of
+    its threads' first edges), and their derivative dt = (I - t t^T) ds/|s| along dx (n, 3)."""
+    n = x.shape[0]
+    acc = np.zeros((n, 6))
+    for k in range(n):
+        for m, sign in ((prev[k], 1.0), (next_[k], -1.0)):
+            if m >= 0:
+                _add_unit(sign * (x[k, 0] - x[m, 0]), sign * (x[k, 1] - x[m, 1]), sign * (x[k, 2] - x[m, 2]),
+                          sign * (dx[k, 0] - dx[m, 0]), sign * (dx[k, 1] - dx[m, 1]), sign * (dx[k, 2] - dx[m, 2]),
+                          acc, k)
+    if hub >= 0:
+        for m in hub_first:
+            _add_unit(x[m, 0] - x[hub, 0], x[m, 1] - x[hub, 1], x[m, 2] - x[hub, 2],
+                      dx[m, 0] - dx[hub, 0], dx[m, 1] - dx[hub, 1], dx[m, 2] - dx[hub, 2], acc, hub)
+    for k in range(n):
+        inv = 1.0 / np.sqrt(acc[k, 0] * acc[k, 0] + acc[k, 1] * acc[k, 1] + acc[k, 2] * acc[k, 2])
+        t0, t1, t2 = acc[k, 0] * inv, acc[k, 1] * inv, acc[k, 2] * inv
+        td = t0 * acc[k, 3] + t1 * acc[k, 4] + t2 * acc[k, 5]
+        t[k, 0], t[k, 1], t[k, 2] = t0, t1, t2
+        dt[k, 0] = (acc[k, 3] - t0 * td) * inv
+        dt[k, 1] = (acc[k, 4] - t1 * td) * inv
+        dt[k, 2] = (acc[k, 5] - t2 * td) * inv
 
 
 @njit(parallel=True, **NEAR)

@@ -43,9 +43,6 @@ from scipy.sparse.linalg import LinearOperator, gmres
 from gossamer_plugins.rft.term import resistance_coefficients
 
 EULER_GAMMA = 0.5772156649015329
-# Complex step of the Jacobian action: the largest displacement times it, in m (no subtraction, so no
-# cancellation: any value far below the round-off of positions serves).
-COMPLEX_STEP = 1e-30
 INNER_RESTART = 60
 # A solve that needs more GMRES iterations than this on a reused near-field LU (or, where the fresh LU at its
 # own state needed more, STALE_SHARE times its iterations per decade of rtol) factors a fresh one.
@@ -104,18 +101,38 @@ class NearPairs:
             _, at = np.unique(owner, return_index=True)
             self.closest_node[owner[at]] = self.source[index[at]]
 
-    def induced_derivative(self, x, F, dx):
-        """8 pi mu times d(induced velocity)/dx dx at fixed F (kernels: the point sum's, the near pairs')."""
-        from gossamer_plugins.slender_body.kernels import pair_derivatives, stokeslet_gradient_sum
+    def action(self, x, G, F, dx, single=False):
+        """8 pi mu times the velocity drags G induce at each node plus its derivative d/dx dx at drags F
+        (n, 3): one pass over all pairs (kernels.stokeslet_action_sum), then the near pairs' parts.
 
-        F = np.ascontiguousarray(F, dtype=float)
-        out = np.empty((3, x.shape[0]))
-        stokeslet_gradient_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(F.T), *np.ascontiguousarray(dx.T),
-                               out)
-        out = np.ascontiguousarray(out.T)
+        ``single``: the point sums in single precision (about 2e-7 of their largest terms).
+        """
+        from gossamer_plugins.coulomb.direct import high_low
+        from gossamer_plugins.slender_body.kernels import (apply_pairs, pair_derivatives, stokeslet_action_sum,
+                                                           stokeslet_action_sum_single)
+
+        G, F = np.ascontiguousarray(G, dtype=float), np.ascontiguousarray(F, dtype=float)
+        dx = np.ascontiguousarray(dx, dtype=float)
+        g_max, f_max, u_max = (float(np.abs(a).max()) for a in (G, F, dx))
+        if single and g_max > 0.0 and f_max * u_max > 0.0:
+            if self.high_low is None:
+                self.high_low = high_low(x, np.float32)
+            high, low, span = self.high_low
+            sums = np.empty((6, x.shape[0]))
+            scaled = [np.ascontiguousarray((a / m).T, dtype=np.float32) for a, m in ((G, g_max), (F, f_max),
+                                                                                      (dx, u_max))]
+            stokeslet_action_sum_single(*high, *low, *scaled[0], *scaled[1], *scaled[2], sums)
+            out = (sums[:3] * (g_max / span) + sums[3:] * (f_max * u_max / span ** 2)).T
+        else:
+            out = np.empty((3, x.shape[0]))
+            stokeslet_action_sum(*np.ascontiguousarray(x.T), *np.ascontiguousarray(G.T), *np.ascontiguousarray(F.T),
+                                 *np.ascontiguousarray(dx.T), out)
+            out = out.T
+        out = np.ascontiguousarray(out)
         if self.target.size:
-            pair_derivatives(np.ascontiguousarray(x), np.ascontiguousarray(dx, dtype=float), self.start,
-                             self.source, self.neighbours, self.share, self.inner, self.outer, F, out)
+            apply_pairs(self.start, self.source, self.W, G, out)
+            pair_derivatives(np.ascontiguousarray(x), dx, self.start, self.source, self.neighbours, self.share,
+                             self.inner, self.outer, F, out)
         return out
 
     def induced(self, x, F, single=False):
@@ -146,11 +163,6 @@ class NearPairs:
 def apply_blocks(R, v):
     """R_k v_k for every node: (n, 3, 3) times (n, 3)."""
     return np.matmul(R, v[:, :, None])[:, :, 0]
-
-
-def unit(v):
-    """v/|v| row by row, analytic in complex v (no modulus)."""
-    return v / np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
 
 
 class Mobility:
@@ -250,15 +262,17 @@ class Mobility:
             self._near = cached = (x.copy(), NearPairs(x, self.neighbours, self.share, self.inner, self.outer))
         return cached[1]
 
-    def tangents(self, x):
-        """Node tangents (n, 3): the normalised sum of the unit tangents of the edges at each node."""
-        s = np.zeros(x.shape, dtype=x.dtype)
-        has_prev, has_next = self.prev >= 0, self.next >= 0
-        s[has_prev] += unit(x[has_prev] - x[self.prev[has_prev]])
-        s[has_next] += unit(x[self.next[has_next]] - x[has_next])
-        if self.hub >= 0 and self.hub_first.size:
-            s[self.hub] = unit(x[self.hub_first] - x[self.hub]).sum(axis=0)
-        return unit(s)
+    def tangents(self, x, dx=None):
+        """Node tangents (n, 3): the normalised sum of the unit tangents of the edges at each node (at the
+        hub, of its threads' first edges); with dx, (tangents, their derivative along dx)
+        (kernels.node_tangents)."""
+        from gossamer_plugins.slender_body.kernels import node_tangents
+
+        x = np.ascontiguousarray(x, dtype=float)
+        d = np.zeros_like(x) if dx is None else np.ascontiguousarray(dx, dtype=float)
+        t, dt = np.empty_like(x), np.empty_like(x)
+        node_tangents(x, d, self.prev, self.next, self.hub, self.hub_first, t, dt)
+        return t if dx is None else (t, dt)
 
     def resistance(self, t):
         """R_k = dl_k (eta_perp I + (eta_par - eta_perp) t t^T), plus the body's drag at the hub (N s/m)."""
@@ -277,17 +291,15 @@ class Mobility:
         local = self.alpha_perp[:, None] * F + ((self.alpha_par - self.alpha_perp) * tF)[:, None] * t
         return local + self.near_pairs(x).induced(x, F, single) / (8.0 * math.pi * self.mu)
 
-    def nonlocal_derivative(self, x, t, F, dx):
-        """(dD/dx dx) F (m/s): the self part's through the tangents by a complex step, the pairs' analytic."""
-        scale = float(np.abs(dx).max())
-        if scale == 0.0:
-            return np.zeros_like(F)
-        h = COMPLEX_STEP / scale
-        tc = self.tangents(x + 1j * h * dx)
-        tF = np.sum(tc * F, axis=1)
-        local = (((self.alpha_par - self.alpha_perp) * tF)[:, None] * tc).imag / h
-        induced = self.near_pairs(x).induced_derivative(x, F, dx)
-        return local + induced / (8.0 * math.pi * self.mu)
+    def action_velocity(self, x, t, G, F, dx, single=False):
+        """D G + (dD/dx dx) F (m/s): the self part's derivative through the tangents (:meth:`tangents`), the
+        pairs' (NearPairs.action; ``single``: its point sums in single precision)."""
+        tG = np.sum(t * G, axis=1)
+        out = self.alpha_perp[:, None] * G + ((self.alpha_par - self.alpha_perp) * tG)[:, None] * t
+        _, dt = self.tangents(x, dx)
+        out += ((self.alpha_par - self.alpha_perp) * np.sum(dt * F, axis=1))[:, None] * t
+        out += ((self.alpha_par - self.alpha_perp) * np.sum(t * F, axis=1))[:, None] * dt
+        return out + self.near_pairs(x).action(x, G, F, dx, single) / (8.0 * math.pi * self.mu)
 
     def near_operator(self, x, t, R, between_threads=True):
         """(P, its sparse LU): P = I + R D_near, D_near = D on the cells and the near pairs only.
@@ -424,7 +436,8 @@ class Mobility:
     def action_residual(self, x, t, R, F, local, dx, z, single=False):
         """(I + R D) z + R ((dD/dx dx) F + D local) (N): zero for the z of :meth:`drag_action`.
 
-        One point-Stokeslet sum, of z + local (``single``: in single precision).
+        One pass over all pairs (``single``: in single precision).
         """
-        return z + apply_blocks(R, self.nonlocal_velocity(x, t, z + local, single)
-                                + self.nonlocal_derivative(x, t, F, dx))
+        if not self.nonlocal_:
+            return z.copy()
+        return z + apply_blocks(R, self.action_velocity(x, t, z + local, F, dx, single))

@@ -12,7 +12,7 @@ The first three blocks are the RFT and Stokes drag at the background air
 velocity with their exact COO Jacobian (the preconditioner); the last, per
 node, the rest of the drag, F + R w, whose exact Jacobian is applied
 matrix-free (``jacobian_action``: one GMRES solve with I + R D, and
-(dD/dx dx) F analytic, kernels.pair_derivatives and stokeslet_gradient_sum). ``nonlocal = false`` sets D = 0:
+(dD/dx dx) F analytic, kernels.pair_derivatives and stokeslet_action_sum). ``nonlocal = false`` sets D = 0:
 the rft_drag and stokes_drag terms exactly.
 """
 
@@ -23,7 +23,8 @@ import numpy as np
 from gossamer import ActionSystem, CaseError, Key, MatrixFreeTerm, RunFailure, hookimpl
 from gossamer.core.case import at_least, non_negative
 from gossamer_plugins.rft.term import drag_blocks
-from gossamer_plugins.slender_body.mobility import LU_FRESH_ITERATIONS, STALE_SHARE, Mobility, apply_blocks
+from gossamer_plugins.slender_body.mobility import (LU_FRESH_ITERATIONS, SINGLE_RTOL, STALE_SHARE, Mobility,
+                                                    apply_blocks)
 from gossamer_plugins.stokes_drag import stokes_coefficient
 
 # The cells must be long against the radius for a thread to be slender on the scale of its nodes.
@@ -290,7 +291,8 @@ class SlenderBodySystem(ActionSystem):
     def constraint(self, dq, z):
         term, c = self.term, self.c
         return term.mobility.action_residual(c["x"], c["t"], c["R"], c["F"], self.induced(dq),
-                                             term.scene.positions(dq), z.reshape(-1, 3)).ravel()
+                                             term.scene.positions(dq), z.reshape(-1, 3),
+                                             self.rtol >= SINGLE_RTOL).ravel()
 
     def precondition(self, r):
         self.applications += 1
