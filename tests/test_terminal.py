@@ -191,8 +191,9 @@ def test_no_convergence_within_max_steps_fails_with_what_it_reached(tmp_path):
 
 
 def test_a_march_that_halves_neither_measure_for_stall_steps_has_stalled():
-    """Stall counts the steps since the mismatch or the residual last halved; a flat run stops after exactly
-    that many once they span STALL_TIMES relaxation times, a converging one never, and 0 never stops."""
+    """Stall counts the steps since the mismatch or the residual last fell to half its least value so far; a
+    flat or swinging run stops after exactly that many once they span STALL_TIMES relaxation times, a
+    converging one never, and 0 never stops."""
     from gossamer.drivers.stall import STALL_TIMES, Stall
 
     stall = Stall(4)
@@ -209,6 +210,11 @@ def test_a_march_that_halves_neither_measure_for_stall_steps_has_stalled():
     stall = Stall(4)
     seen = [stall.stalled(k, 1.0, 0.2, m, 1.0, 0.0) for k, m in enumerate([1.0, 0.9, 0.8, 0.7, 0.45, 0.4, 0.3, 0.25, 0.24])]
     assert seen == [False] * 8 + [True]  # each halving (0.45 <= 0.5, 0.2 not yet) starts the count again
+    # Mismatch and residual swinging by 10 times out of phase (an unsettled 8-thread march): each trough is
+    # no progress on the least value so far, so the count runs on through the swings.
+    stall = Stall(4)
+    swing = [stall.stalled(k, 1.0, 0.44, (0.3, 0.03)[k % 2], (1.2e-4, 1.5e-3)[k % 2], 0.0) for k in range(7)]
+    assert swing == [False, False, False, False, False, True, True]
     stall = Stall(0)
     assert not any(stall.stalled(k, 1.0, 0.2, 1.0, 1.0, 0.0) for k in range(100))
     # After the mark, steps of 1 s span 100 s after 100 of them (the first one's own dt included): with a

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 # A free march (no escape under way) whose velocity mismatch and steady residual have both not fallen to this
-# share of their value at the last progress over terminal.stall_steps accepted steps has stalled, if those steps
-# span at least STALL_TIMES relaxation times l_t/|V| of pseudo-time (a march of small steps has had no time to).
+# share of their least values at the last progress over terminal.stall_steps accepted steps has stalled, if
+# those steps span at least STALL_TIMES relaxation times l_t/|V| of pseudo-time (a march of small steps has had
+# no time to).
 STALL_SHARE = 0.5
 STALL_TIMES = 20.0
 
@@ -14,23 +15,26 @@ STALL_TIMES = 20.0
 class Stall:
     """Whether a free pseudo-time march has stopped making progress (:meth:`TerminalSolver.solve`).
 
-    Progress is the velocity mismatch or the steady residual falling to STALL_SHARE of its value at the
-    last progress; ``steps`` accepted steps without it (0: never), spanning at least STALL_TIMES relaxation
+    Progress is the velocity mismatch or the steady residual falling to STALL_SHARE of its least value up
+    to the last progress (so a swing of both about a level, out of phase, is none); ``steps`` accepted steps without it (0: never), spanning at least STALL_TIMES relaxation
     times, is a stall. A march that converges moves
     one of them by that much within a few steps once dt is large (docs/terminal.md); one that neither
-    converges nor can take larger steps holds both at a level: the network keeps moving.
+    converges nor can take larger steps holds both at a level, or swings them about one: the network keeps
+    moving.
     """
 
     def __init__(self, steps: int):
         self.steps = steps
-        self.mismatch = self.residual = math.inf  # at the last progress
+        self.mismatch = self.residual = math.inf  # their least values at the last progress
+        self.least = (math.inf, math.inf)          # and so far
         self.window: list[tuple[float, ...]] = []  # (pseudo-time, dt, v_z, mismatch, residual) since then
 
     def stalled(self, t: float, dt: float, vz: float, mismatch: float, residual: float, relax: float) -> bool:
         """Whether the accepted step just taken (ending at pseudo-time t, of dt; s) completes a stall; relax is
         the network's relaxation time l_t/|V| (s)."""
+        self.least = (min(self.least[0], mismatch), min(self.least[1], residual))
         if mismatch <= STALL_SHARE * self.mismatch or residual <= STALL_SHARE * self.residual:
-            self.mismatch, self.residual, self.window = mismatch, residual, []
+            (self.mismatch, self.residual), self.window = self.least, []
             return False
         self.window.append((t, dt, vz, mismatch, residual))
         span = t - self.window[0][0] + self.window[0][1]
