@@ -671,20 +671,15 @@ def test_single_precision_actions_end_where_double_precision_ones_do(monkeypatch
 
     raw = {**term_case(), "time": {"t_end": 0.02}, "output": {"vtk": False, "progress": 0.0},
            **(NESTED if path == "nested" else {})}
-    asked = []
-    action_residual = Mobility.action_residual
-    monkeypatch.setattr(Mobility, "action_residual",
-                        lambda self, *a, **k: asked.append(a[-1] if len(a) == 8 else k.get("single", False))
-                        or action_residual(self, *a, **k))
+    asked = []   # whether each product summed in single precision
+    action_velocity = Mobility.action_velocity
+    monkeypatch.setattr(Mobility, "action_velocity",
+                        lambda self, *a: asked.append(a[-1]) or action_velocity(self, *a))
     single = Simulation(case_from_dict(raw), None, echo=False)
     assert single.solver.action_rtol >= mob.SINGLE_RTOL
     first = single.run()
     assert asked and all(asked)
     monkeypatch.setattr(mob, "SINGLE_RTOL", np.inf)
-    if path == "augmented":
-        import gossamer_plugins.slender_body.term as term
-
-        monkeypatch.setattr(term, "SINGLE_RTOL", np.inf)
     asked.clear()
     double = Simulation(case_from_dict(raw), None, echo=False)
     second = double.run()

@@ -16,11 +16,11 @@ class Stall:
     """Whether a free pseudo-time march has stopped making progress (:meth:`TerminalSolver.solve`).
 
     Progress is the velocity mismatch or the steady residual falling to STALL_SHARE of its least value up
-    to the last progress (so a swing of both about a level, out of phase, is none); ``steps`` accepted steps without it (0: never), spanning at least STALL_TIMES relaxation
-    times, is a stall. A march that converges moves
-    one of them by that much within a few steps once dt is large (docs/terminal.md); one that neither
-    converges nor can take larger steps holds both at a level, or swings them about one: the network keeps
-    moving.
+    to the last progress (so a swing of both about a level, out of phase, is none); ``steps`` accepted
+    steps without it (0: never), spanning at least STALL_TIMES relaxation times, is a stall. A march that
+    converges moves one of them by that much within a few steps once dt is large (docs/terminal.md); one
+    that neither converges nor can take larger steps holds both at a level, or swings them about one: the
+    network keeps moving.
     """
 
     def __init__(self, steps: int):

@@ -287,19 +287,23 @@ class Mobility:
         (``single``: the point Stokeslets in single precision, NearPairs.induced)."""
         if not self.nonlocal_:
             return np.zeros(x.shape, dtype=x.dtype)
-        tF = np.sum(t * F, axis=1)
-        local = self.alpha_perp[:, None] * F + ((self.alpha_par - self.alpha_perp) * tF)[:, None] * t
-        return local + self.near_pairs(x).induced(x, F, single) / (8.0 * math.pi * self.mu)
+        return self.cell_velocity(t, F) + self.near_pairs(x).induced(x, F, single) / (8.0 * math.pi * self.mu)
+
+    def cell_velocity(self, t, F, dt=None):
+        """D_kk F_k (m/s), each cell's own part of D F at tangents t; with dt, its change along the tangents'
+        change dt instead (alpha_par - alpha_perp)((dt.F) t + (t.F) dt)."""
+        if dt is None:
+            tF = np.sum(t * F, axis=1)
+            return self.alpha_perp[:, None] * F + ((self.alpha_par - self.alpha_perp) * tF)[:, None] * t
+        change = self.alpha_par - self.alpha_perp
+        return (change * np.sum(dt * F, axis=1))[:, None] * t + (change * np.sum(t * F, axis=1))[:, None] * dt
 
     def action_velocity(self, x, t, G, F, dx, single=False):
         """D G + (dD/dx dx) F (m/s): the self part's derivative through the tangents (:meth:`tangents`), the
         pairs' (NearPairs.action; ``single``: its point sums in single precision)."""
-        tG = np.sum(t * G, axis=1)
-        out = self.alpha_perp[:, None] * G + ((self.alpha_par - self.alpha_perp) * tG)[:, None] * t
         _, dt = self.tangents(x, dx)
-        out += ((self.alpha_par - self.alpha_perp) * np.sum(dt * F, axis=1))[:, None] * t
-        out += ((self.alpha_par - self.alpha_perp) * np.sum(t * F, axis=1))[:, None] * dt
-        return out + self.near_pairs(x).action(x, G, F, dx, single) / (8.0 * math.pi * self.mu)
+        return (self.cell_velocity(t, G) + self.cell_velocity(t, F, dt)
+                + self.near_pairs(x).action(x, G, F, dx, single) / (8.0 * math.pi * self.mu))
 
     def near_operator(self, x, t, R, between_threads=True):
         """(P, its sparse LU): P = I + R D_near, D_near = D on the cells and the near pairs only.
@@ -430,14 +434,15 @@ class Mobility:
         """
         if not self.nonlocal_:
             return np.zeros_like(F)
-        rhs = -self.action_residual(x, t, R, F, local, dx, np.zeros_like(F), rtol >= SINGLE_RTOL)
+        rhs = -self.action_residual(x, t, R, F, local, dx, np.zeros_like(F), rtol)
         return self.solve(x, t, R, rhs, None, rtol)
 
-    def action_residual(self, x, t, R, F, local, dx, z, single=False):
+    def action_residual(self, x, t, R, F, local, dx, z, rtol=0.0):
         """(I + R D) z + R ((dD/dx dx) F + D local) (N): zero for the z of :meth:`drag_action`.
 
-        One pass over all pairs (``single``: in single precision).
+        One pass over all pairs, in single precision where ``rtol``, the relative error accepted, is
+        SINGLE_RTOL or more.
         """
         if not self.nonlocal_:
             return z.copy()
-        return z + apply_blocks(R, self.action_velocity(x, t, z + local, F, dx, single))
+        return z + apply_blocks(R, self.action_velocity(x, t, z + local, F, dx, rtol >= SINGLE_RTOL))

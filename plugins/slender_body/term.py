@@ -23,8 +23,7 @@ import numpy as np
 from gossamer import ActionSystem, CaseError, Key, MatrixFreeTerm, RunFailure, hookimpl
 from gossamer.core.case import at_least, non_negative
 from gossamer_plugins.rft.term import drag_blocks
-from gossamer_plugins.slender_body.mobility import (LU_FRESH_ITERATIONS, SINGLE_RTOL, STALE_SHARE, Mobility,
-                                                    apply_blocks)
+from gossamer_plugins.slender_body.mobility import LU_FRESH_ITERATIONS, STALE_SHARE, Mobility, apply_blocks
 from gossamer_plugins.stokes_drag import stokes_coefficient
 
 # The cells must be long against the radius for a thread to be slender on the scale of its nodes.
@@ -291,8 +290,7 @@ class SlenderBodySystem(ActionSystem):
     def constraint(self, dq, z):
         term, c = self.term, self.c
         return term.mobility.action_residual(c["x"], c["t"], c["R"], c["F"], self.induced(dq),
-                                             term.scene.positions(dq), z.reshape(-1, 3),
-                                             self.rtol >= SINGLE_RTOL).ravel()
+                                             term.scene.positions(dq), z.reshape(-1, 3), self.rtol).ravel()
 
     def precondition(self, r):
         self.applications += 1
