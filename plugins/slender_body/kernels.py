@@ -466,3 +466,16 @@ def apply_pairs(start, source, W, F, out):
         out[k, 0] = a0
         out[k, 1] = a1
         out[k, 2] = a2
+
+
+@njit(**NEAR)
+def stencil_rows_product(J, c, rows, stencils, dq, out):
+    """out[rows[s]] += J[s, 3c:3c + 3, :] dq[stencils[s]] for every stencil s: the Jacobian rows of each
+    stencil's c-th node (node rows[s]) times a displacement dq (m), in N."""
+    for s in range(J.shape[0]):
+        k = rows[s]
+        for i in range(3):
+            acc = 0.0
+            for j in range(stencils.shape[1]):
+                acc += J[s, 3 * c + i, j] * dq[stencils[s, j]]
+            out[k, i] += acc

@@ -196,9 +196,12 @@ class SlenderBodyDrag(MatrixFreeTerm):
 
     def local_product(self, blocks, dq):
         """Per node (n, 3): the blocks' local Jacobians times dq (each node is loaded by one stencil)."""
+        from gossamer_plugins.slender_body.kernels import stencil_rows_product
+
         out = np.zeros((self.scene.n_nodes, 3))
+        dq = np.ascontiguousarray(dq, dtype=float)
         for (nodes, c, _, _, _), stencils, (_, J) in zip(self._compiled, self.drag_stencils, blocks):
-            out[nodes[:, c]] += np.einsum("nij,nj->ni", J[:, 3 * c:3 * c + 3, :], dq[stencils])
+            stencil_rows_product(J, c, nodes[:, c], stencils, dq, out)
         return out
 
     def evaluate(self, q, step, jacobian=True):
