@@ -218,14 +218,18 @@ def pair_matrices(x, target, source, neighbours, share, inner, outer, W, closest
     distance from x_k to j's cell.
     """
     n = target.shape[0]
+    tangent, length = np.zeros((x.shape[0], 2, 3)), np.ones((x.shape[0], 2))
+    _half_edge_tangents(x, x, neighbours, tangent, np.zeros((x.shape[0], 2, 3)), length, np.zeros((x.shape[0], 2)))
     for task in prange((n + CHUNK - 1) // CHUNK):
-        _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, closest, task * CHUNK,
-                             min(n, (task + 1) * CHUNK))
+        _pair_matrices_range(x, target, source, neighbours, share, inner, outer, tangent, length, W, closest,
+                             task * CHUNK, min(n, (task + 1) * CHUNK))
 
 
 @njit(**NEAR)
-def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, closest, first, stop):
-    """The pairs first <= p < stop of :func:`pair_matrices`."""
+def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, tangent, length, W, closest, first,
+                         stop):
+    """The pairs first <= p < stop of :func:`pair_matrices`, with the sources' half-edge tangents and lengths
+    (_half_edge_tangents)."""
     for p in range(first, stop):
         k, j = target[p], source[p]
         xk = (x[k, 0], x[k, 1], x[k, 2])
@@ -240,13 +244,12 @@ def _pair_matrices_range(x, target, source, neighbours, share, inner, outer, W, 
                 W[p, a, b] = -w * ((inv if a == b else 0.0) + R[a] * R[b] * inv3)
         best = np.inf
         for side in range(2):
-            m = neighbours[j, side]
-            if m < 0:
+            if neighbours[j, side] < 0:
                 continue
-            t, length, _, _ = _half_edge_tangent(xj, (x[m, 0], x[m, 1], x[m, 2]), ZERO, ZERO)
-            (q, A0, I1, I2, I3, d), _ = _half_edge_integrals(R, ZERO, r, 0.0, t, ZERO, length, 0.0)
+            t = (tangent[j, side, 0], tangent[j, side, 1], tangent[j, side, 2])
+            (q, A0, I1, I2, I3, d), _ = _half_edge_integrals(R, ZERO, r, 0.0, t, ZERO, length[j, side], 0.0)
             best = min(best, d)
-            c = w * share[j, side] / length
+            c = w * share[j, side] / length[j, side]
             for a in range(3):
                 for b in range(3):
                     W[p, a, b] += c * ((A0 if a == b else 0.0) + q[a] * q[b] * I3

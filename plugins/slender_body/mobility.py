@@ -80,9 +80,9 @@ class NearPairs:
         source = np.concatenate([pairs[:, 1], pairs[:, 0]])
         has_cell = (neighbours >= 0).any(axis=1)
         keep = has_cell[source]
-        order = np.lexsort((source[keep], target[keep]))
-        self.target = np.ascontiguousarray(target[keep][order], dtype=np.int64)
-        self.source = np.ascontiguousarray(source[keep][order], dtype=np.int64)
+        target, source = target[keep].astype(np.int64), source[keep].astype(np.int64)
+        order = np.argsort(target * n + source)   # by target, then source: the keys are distinct
+        self.target, self.source = target[order], source[order]
         self.start = np.searchsorted(self.target, np.arange(n + 1)).astype(np.int64)
         self.W = np.empty((self.target.size, 3, 3))
         distance = np.empty(self.target.size)
