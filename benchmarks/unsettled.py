@@ -23,7 +23,7 @@ from gossamer.core.case import load_case
 from gossamer.core.constants import normalised_quantities
 from gossamer.core.observables import ShapeTracker
 from gossamer.drivers.simulation import Simulation
-from gossamer.drivers.terminal import TerminalSolver, start_from_local_drag, terminal_start
+from gossamer.drivers.terminal import TerminalSolver, start_state, terminal_start
 
 MEASURES = ("v_bar", "tip_spread", "cone_half_angle", "velocity_mismatch")
 
@@ -83,8 +83,7 @@ def main(argv=None) -> int:
     case = load_case(args.case, [*args.set, "time.mode='terminal'", "output.vtk=false", "output.progress=0.0"])
     sim = Simulation(case, None, echo=False)
     wall = time.perf_counter()
-    if terminal_start(case)[0] == "local_drag":
-        start_from_local_drag(sim)
+    start_state(sim, terminal_start(case)[0])
     solver = TerminalSolver(sim)
     result = solver.solve()
     print(f"terminal solve ({time.perf_counter() - wall:.0f} s): {result.message}", flush=True)

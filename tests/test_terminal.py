@@ -85,6 +85,48 @@ def test_terminal_state_is_where_a_march_ends(distribution, t_end):
     assert terminal["force_imbalance"] < 1e-6
 
 
+def test_a_terminal_solve_started_from_a_march_ends_where_the_solve_from_rest_does():
+    """terminal.start = "march": the case marched for march_time in its far field, put back at the spider's
+    start position, then solved; the same terminal state as from rest, to the terminal tolerance."""
+    def raw(start):
+        return raw_case({"model": "morley"}, 2.5e-9, "uniform", count=2, nodes=20,
+                        terminal={"start": start, "march_time": 2.0})
+
+    (_, rest), (sim, marched) = solve(raw("rest")), solve(raw("march"))
+    assert rest["status"] == marched["status"] == "finished", marched["message"]
+    start = marched["terminal"]
+    assert start["start"] == "march" and start["start_converged"] and start["start_time"] == pytest.approx(2.0)
+    assert start["start_steps"] > 0 and start["start_newton_iterations"] >= start["start_steps"]
+    assert "start_steps" not in rest["terminal"]
+    # The march's 2 s leave v_z 0.41 % from the terminal one; the solve does the rest, and both end in
+    # Newton's quadratic convergence: measured 1.4e-15 apart in v_z and 2.4e-14 in the tip spread.
+    assert marched["terminal_velocity"] == pytest.approx(rest["terminal_velocity"], rel=1e-13)
+    assert marched["tip_spread"] == pytest.approx(rest["tip_spread"], rel=5e-13)
+    assert marched["final_position"] == pytest.approx(sim.scene.q0[:3].tolist(), abs=1e-12)
+
+
+def test_a_march_start_that_fails_starts_the_solve_from_where_it_stopped(monkeypatch):
+    from gossamer.drivers.terminal import start_from_march
+    from gossamer.solve.stepping import Integrator, StepFailure, StepRecord
+
+    advance = Integrator.advance
+
+    def failing(self, dt_limit):
+        if self.t > 0.05:
+            raise StepFailure(self.t, self.dt, StepRecord(self.t, self.dt, False, 7, 0, "DIVERGED_MAX_IT", 1.0))
+        return advance(self, dt_limit)
+
+    monkeypatch.setattr(Integrator, "advance", failing)
+    sim = Simulation(case_from_dict(raw_case({"model": "morley"}, 2.5e-9, count=2, nodes=20,
+                                             terminal={"start": "march"})), None, echo=False)
+    started = start_from_march(sim)
+    assert not started["start_converged"] and "DIVERGED_MAX_IT" in started["start_message"]
+    assert 0.05 < started["start_time"] < 30.0 and sim.integrator.t == 0.0
+    x = sim.scene.positions(sim.integrator.q)
+    assert np.array_equal(x[0], sim.scene.positions(sim.scene.q0)[0])   # put back at the spider's start
+    assert np.abs(x - sim.scene.positions(sim.scene.q0)).max() > 1e-6  # but not the start state
+
+
 def test_summary_frame_and_table_written_by_gossamer_run(tmp_path, capsys):
     """`gossamer run CASE --set time.mode="terminal"`: summary.json, case.toml, terminal.csv, one frame."""
     case = tmp_path / "tiny.toml"
@@ -294,7 +336,8 @@ def test_terminal_keys_leave_the_id_of_a_marched_case_alone():
         != terminal.case_id
     # Where the march starts and how many unstable states it may leave are left out of a terminal case's id:
     # ids from before the keys (or before escapes' default went from 3 to 8) stay valid.
-    for key, value in (("start", "rest"), ("start", "local_drag"), ("escapes", 0), ("escapes", 3),
+    for key, value in (("start", "rest"), ("start", "local_drag"), ("start", "march"), ("march_time", 5.0),
+                       ("escapes", 0), ("escapes", 3),
                        ("stall_steps", 0), ("stall_steps", 7)):
         assert case_from_dict({**base, "time": {"mode": "terminal"}, "terminal": {key: value}}).case_id \
             == terminal.case_id

@@ -169,8 +169,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
                        "(reported unstable)", at_least(0)),
         "start": Key("str", "auto", "-", "terminal mode: where the pseudo-time march starts. rest: the case's "
                      "start state; local_drag: the terminal state with the local RFT drag (air.hydrodynamics = "
-                     "\"rft\"), from which a non-local drag starts on an open cone; auto: local_drag for "
-                     "slender_body, else rest (docs/terminal.md)", None, ("auto", "rest", "local_drag")),
+                     "\"rft\"), from which a non-local drag starts on an open cone; march: the state a march "
+                     "from the case's start state reaches after terminal.march_time; auto: local_drag for "
+                     "slender_body, else rest (docs/terminal.md)", None, ("auto", "rest", "local_drag", "march")),
+        "march_time": Key("float", 30.0, "s", "terminal mode, start = march: how long the march from the case's "
+                          "start state runs (in the far field) before the pseudo-time solve", positive),
     },
     "constraints": {
         "fixed_nodes": Key("ints", [], "-", "node indices held at their initial position (0 is the spider)"),
@@ -239,7 +242,7 @@ def case_id(data: dict[str, Any]) -> str:
     run before they existed stay valid (campaign tables, checkpoints). A
     uniformly charged case carries the rule's name, so that it never takes
     the id of a case run when "uniform" meant the equal share. ``terminal.start``
-    is left out too: where the pseudo-time march starts is how the terminal
+    (and ``terminal.march_time``) is left out too: where the pseudo-time march starts is how the terminal
     state is found, and the ids of the terminal cases run before it existed
     stay valid.
     """
@@ -248,7 +251,7 @@ def case_id(data: dict[str, Any]) -> str:
         if "time" in data:
             data["time"] = {k: v for k, v in data["time"].items() if k != "mode"}
     elif "terminal" in data:
-        terminal = {k: v for k, v in data["terminal"].items() if k not in ("start", "stall_steps")}
+        terminal = {k: v for k, v in data["terminal"].items() if k not in ("start", "march_time", "stall_steps")}
         if "escapes" in terminal:
             terminal["escapes"] = ID_ESCAPES
         data = {**data, "terminal": terminal}

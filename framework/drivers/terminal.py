@@ -453,7 +453,7 @@ class TerminalSolver:
 
 
 def terminal_start(case) -> tuple[str, str]:
-    """(where the pseudo-time march starts, why): ``terminal.start`` resolved; "rest" or "local_drag"."""
+    """(where the pseudo-time march starts, why): ``terminal.start`` resolved; "rest", "local_drag" or "march"."""
     given = case["terminal"]["start"]
     local = case["air"]["hydrodynamics"] == "rft"
     if given == "auto":
@@ -464,7 +464,45 @@ def terminal_start(case) -> tuple[str, str]:
                               "distance")
     if given == "local_drag" and local:
         return "rest", "terminal.start = local_drag, and the case's drag is local already"
+    if given == "march":
+        return given, (f"terminal.start = march: the state of a march of {case['terminal']['march_time']:g} s "
+                       f"from the case's start state, in the far field")
     return given, f"terminal.start = {given}"
+
+
+def start_state(sim, start: str) -> dict:
+    """Bring ``sim`` to where its terminal solve starts (:func:`terminal_start`); the start's statistics."""
+    if start == "local_drag":
+        return start_from_local_drag(sim)
+    if start == "march":
+        return start_from_march(sim)
+    return {}
+
+
+def start_from_march(sim) -> dict:
+    """March ``sim`` from its state for ``terminal.march_time`` seconds in its (far) field, then translate
+    it so that the spider is back at its start position and set the clock back to zero.
+
+    Returns the start's statistics (``start_*``). A step that fails ends the march where it is
+    (``start_converged`` false, the message says why): the solve starts from the last state reached.
+    """
+    from gossamer.solve.stepping import StepFailure
+
+    integ, march_time = sim.integrator, sim.case["terminal"]["march_time"]
+    wall0, steps, newton, message = clock.perf_counter(), 0, 0, ""
+    try:
+        while integ.t < march_time * (1.0 - 1e-12):
+            record, _ = integ.advance(march_time - integ.t)
+            steps, newton = steps + 1, newton + record.iterations
+    except (StepFailure, RunFailure, PluginError) as error:
+        message = str(error)
+    reached = integ.t
+    x = sim.scene.positions(integ.q)   # a view: shifts q in place
+    x -= x[0] - sim.scene.positions(sim.scene.q0)[0]
+    integ.t = 0.0
+    return {"start_converged": not message, "start_steps": steps, "start_newton_iterations": newton,
+            "start_wall_time": clock.perf_counter() - wall0, "start_time": reached,
+            "start_message": message or f"marched {reached:g} s"}
 
 
 def start_from_local_drag(sim) -> dict:
@@ -516,13 +554,18 @@ def run_terminal(sim) -> dict:
     wall0, cpu0 = clock.perf_counter(), clock.process_time()
     start, why = terminal_start(case)
     sim.say(f"terminal start: {start} ({why})")
-    started = start_from_local_drag(sim) if start == "local_drag" else {}
+    started = start_state(sim, start)
     if started:
-        local_message = started.pop("start_message")
-        sim.say(f"terminal start: the local-drag state after {started['start_steps']} pseudo-time steps, "
-                f"{started['start_wall_time']:.3g} s" if started["start_converged"] else
-                f"terminal start: the local-drag solve did not converge ({local_message}); the solve starts "
-                f"from the case's start state")
+        start_message = started.pop("start_message")
+        if start == "march":
+            sim.say(f"terminal start: the state of the march after {started['start_steps']} steps to "
+                    f"t = {started['start_time']:.6g} s, {started['start_wall_time']:.3g} s"
+                    + ("" if started["start_converged"] else f"; the march stopped there: {start_message}"))
+        else:
+            sim.say(f"terminal start: the local-drag state after {started['start_steps']} pseudo-time steps, "
+                    f"{started['start_wall_time']:.3g} s" if started["start_converged"] else
+                    f"terminal start: the local-drag solve did not converge ({start_message}); the solve starts "
+                    f"from the case's start state")
     table = TerminalTable(None if out is None else out / "terminal.csv")
     solver = TerminalSolver(sim, table)
     progress_every, last, count = case["output"]["progress"], [wall0], [0]
