@@ -54,6 +54,19 @@ def test_a_scene_too_large_for_the_full_lu_with_a_crowded_start_takes_the_crowde
     assert sim.settings.chosen["time.controller"][1].startswith("crowded start (Coulomb time scale 9.7e-08 s")
 
 
+def test_a_crowded_start_with_slender_body_drag_allows_its_drags_gmres_iterations(monkeypatch):
+    """The drags as Newton's unknowns add about SYSTEM_LINEAR GMRES iterations per Newton iteration at any dt:
+    without them in the linear target, 16 uniformly charged threads with slender-body drag (1,601 charged
+    nodes, F_l_bar = 2.5) shrank dt from 1.3e-6 to 7e-8 s in their first 7e-5 s; with them, dt grew to
+    1.8e-3 s by t = 0.02 s."""
+    monkeypatch.setattr(settings, "FALLBACK_UP_TO", 10)
+    sim = simulation({**SMALL, "air": {"hydrodynamics": "slender_body"}})
+    assert sim.settings.time["target_linear_iterations"] == 5 + settings.SYSTEM_LINEAR
+    assert sim.settings.chosen["time.target_linear_iterations"][1].endswith(
+        "and 5 more for the GMRES iterations of a term's own unknowns")
+    assert sim.settings.time["controller"] == "newton"
+
+
 def test_a_gentle_start_keeps_the_papers_rule_with_a_first_step_from_its_time_scale(monkeypatch):
     monkeypatch.setattr(settings, "FALLBACK_UP_TO", 10)
     gentle = {**SMALL, "threads": {**SMALL["threads"], "spacing": 3e-3}}   # t_c x 30^1.5 = 1.6e-5 s

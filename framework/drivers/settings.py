@@ -42,6 +42,10 @@ PLAIN = {"controller": "paper", "dt_initial": 1e-4, "target_iterations": 4, "tar
 INTERNAL = ("target_iterations", "target_linear_iterations", "target_linear_until")
 CROWDED = {"controller": "newton", "target_iterations": 6, "target_linear_iterations": 5, "max_iterations": 12,
            "divergence_factor": 10.0}
+# GMRES iterations per Newton iteration that a term's own unknowns add at any dt (the slender-body drags:
+# 4-6 at 16 threads' start bundle for dt from 1e-6 to 7e-8 s, 5.8 on average over S8t): added to the crowded
+# start's linear target, which would otherwise shrink dt without end.
+SYSTEM_LINEAR = 5
 
 
 @dataclass
@@ -118,6 +122,9 @@ def automatic_settings(case, scene, assembler) -> Settings:
                f"{FIRST_STEP_SHARE} x the start's Coulomb time scale {t_c:.2g} s (no full LU for the first step)")
     if crowded:
         why = f"crowded start (Coulomb time scale {t_c:.2g} s below {CROWDED_BELOW:g} s)"
+        if any(term.has_action_system for term in assembler.action_terms):
+            choose(time, "time", "target_linear_iterations", CROWDED["target_linear_iterations"] + SYSTEM_LINEAR,
+                   f"{why}, and {SYSTEM_LINEAR} more for the GMRES iterations of a term's own unknowns")
         for key, value in CROWDED.items():
             table, section = (solver, "solver") if key in solver else (time, "time")
             choose(table, section, key, value, why)
