@@ -42,8 +42,8 @@ PLAIN = {"controller": "paper", "dt_initial": 1e-4, "target_iterations": 4, "tar
 INTERNAL = ("target_iterations", "target_linear_iterations", "target_linear_until")
 CROWDED = {"controller": "newton", "target_iterations": 6, "target_linear_iterations": 5, "max_iterations": 12,
            "divergence_factor": 10.0}
-# GMRES iterations per Newton iteration that a term's own unknowns add at any dt (the slender-body drags:
-# 4-6 at 16 threads' start bundle for dt from 1e-6 to 7e-8 s, 5.8 on average over S8t): added to the crowded
+# GMRES iterations per Newton iteration that a term's own unknowns add at any dt (the slender-body drags, 4-6
+# for dt from 1e-6 to 7e-8 s at 16 threads' start bundle, benchmarks/thresholds.md): added to the crowded
 # start's linear target, which would otherwise shrink dt without end.
 SYSTEM_LINEAR = 5
 
