@@ -281,6 +281,7 @@ def test_a_stalled_march_stops_early_and_says_why(tmp_path, monkeypatch):
         _, summary = solve(raw, out)
     assert summary["status"] == "failed" and summary["terminal"]["stalled"]
     assert summary["message"].startswith("terminal solve stalled: over the last 5 pseudo-time steps")
+    assert 'Fix: start the solve from a march from rest (terminal.start = "march")' in summary["message"]
     assert summary["steps"] < 100 and summary["rejected_steps"] == 0
     saved = json.loads((out / "summary.json").read_text())
     assert saved["terminal"]["stalled"] and saved["message"] == summary["message"]

@@ -54,5 +54,5 @@ class Stall:
                 f"and the steady residual between {residual[0]:.3g} and {residual[1]:.3g}, neither falling to "
                 f"{STALL_SHARE:g} of {self.mismatch:.3g} and {self.residual:.3g}: the network keeps moving and "
                 f"may have no stable terminal state. "
-                f"Fix: run it in time (time.mode = \"march\") to see the motion, or raise terminal.stall_steps "
-                f"(0: no early stop)")
+                f"Fix: start the solve from a march from rest (terminal.start = \"march\"), run it in time "
+                f"(time.mode = \"march\") to see the motion, or raise terminal.stall_steps (0: no early stop)")
