@@ -596,6 +596,34 @@ def test_a_stability_check_that_runs_out_of_products_says_so_and_keeps_the_state
     assert undecided["terminal_velocity"] == decided["terminal_velocity"]
 
 
+def test_a_check_that_runs_out_of_products_after_an_escape_reports_no_stability(monkeypatch):
+    """Eight tip-charged threads at F_l_bar = 1.5 leave one unstable state (the test above); where the check
+    of the next state runs out of products, that state's stability is unknown: `stable` and `growth_rate`
+    null, not those of the state left."""
+    from pathlib import Path
+
+    import gossamer.drivers.terminal as terminal
+    from gossamer.core.case import load_case
+
+    growth_rate, calls = terminal.TerminalSolver.growth_rate, []
+
+    def second_undecided(self, V, k=12):
+        calls.append(V)
+        if len(calls) > 1:
+            raise terminal.StabilityUndecided
+        return growth_rate(self, V, k)
+
+    monkeypatch.setattr(terminal.TerminalSolver, "growth_rate", second_undecided)
+    Q = 1.5 * 1e-6 * 9.81 / 7.41e3
+    keys = ["threads.count=8", f"charge.total={Q!r}", 'time.mode="terminal"', "output.vtk=false",
+            "output.progress=0.0"]
+    path = Path(__file__).parent.parent / "cases" / "paper" / "multi_thread_tip.toml"
+    summary = Simulation(load_case(path, keys), None, echo=False).run()
+    assert len(calls) == 2 and summary["terminal"]["escapes"] == 1 and summary["terminal"]["converged"]
+    assert summary["terminal"]["stable"] is None and summary["terminal"]["growth_rate"] is None
+    assert "stability not determined" in summary["message"]
+
+
 def test_a_long_stability_check_says_how_far_it_is(monkeypatch):
     """The check prints a progress line every output.progress seconds: products so far and the budget."""
     raw = raw_case({"model": "uniform", "E0": 1.0e4}, 2.5e-9, count=2, nodes=10)

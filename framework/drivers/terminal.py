@@ -302,6 +302,7 @@ class TerminalSolver:
                     growth, mode, marginal = self.growth_rate(V)
                 except StabilityUndecided:
                     res.stability_products += self.products
+                    res.growth_rate = res.stable = None   # not the state escaped before, if any
                     res.message += (f"; stability not determined: the check's eigensolver did not converge in "
                                     f"{self.products} shift-invert products (terminal.stability = false skips "
                                     f"the check; a march from this state shows whether it holds)")
