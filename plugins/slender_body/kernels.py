@@ -219,7 +219,8 @@ def pair_matrices(x, target, source, neighbours, share, inner, outer, W, closest
     """
     n = target.shape[0]
     tangent, length = np.zeros((x.shape[0], 2, 3)), np.ones((x.shape[0], 2))
-    _half_edge_tangents(x, x, neighbours, tangent, np.zeros((x.shape[0], 2, 3)), length, np.zeros((x.shape[0], 2)))
+    _half_edge_tangents(x, np.zeros_like(x), neighbours, tangent, np.zeros((x.shape[0], 2, 3)), length,
+                        np.zeros((x.shape[0], 2)))   # at no displacement: the derivatives are not needed
     for task in prange((n + CHUNK - 1) // CHUNK):
         _pair_matrices_range(x, target, source, neighbours, share, inner, outer, tangent, length, W, closest,
                              task * CHUNK, min(n, (task + 1) * CHUNK))
